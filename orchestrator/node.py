@@ -64,6 +64,7 @@ class Orchestrator:
         self.program_id = 0
         self.plan_id = 0
         self.detail = ""
+        self.treat_counts = (0, 0)   # (planned, burnt) of this session's treatment, kept after it ends
         self.abort_requested = False
         self.last_state_wall = 0.0
         node.subscribe("session/cmd", self.on_command)
@@ -137,6 +138,7 @@ class Orchestrator:
     # ------------------------------------------------------------ the session
     def run_session(self, cmd: m.SessionCommand) -> None:
         self.cmd, self.score, self.abort_requested, self.detail = cmd, None, False, ""
+        self.treat_counts = (0, 0)
         self.laser.clear()
         self.phases = PhaseMachine()
         out = Path(cmd.out_dir)
@@ -308,6 +310,10 @@ class Orchestrator:
     def treat(self, cmd: m.SessionCommand, plan: m.Plan) -> dict:
         how = self.cfg["scenarios"].get(cmd.scenario, {"mode": "automated", "tracking": False})
         targets = np.array([t.p_mm for t in plan.targets])
+        # the session's permission to arm (the device arms only with it and the controller's request)
+        self.node.publish("device/cmd/enable", m.DeviceEnable(
+            stamp_ns=self.pose.stamp_ns if self.pose else 0, enabled=True, laser_armed=True,
+            source="orchestrator: treat"))
         pid = self.send_program("treat", targets_mm=targets, target_ids=np.array([t.target_id for t in plan.targets]),
                                 threshold_um=float(cmd.threshold_um), rcm_mm=self.plan_rcm, mode=how["mode"],
                                 rate_hz=float(cmd.rate_hz or 1.0), zones=self.plan_zones, tracking=bool(how["tracking"]),
@@ -378,12 +384,13 @@ class Orchestrator:
         mean = -1.0
         if self.score is not None and self.score.summary.get("mean_um") is not None:
             mean = float(self.score.summary["mean_um"])
+        if c is not None and c.kind == "treat":
+            self.treat_counts = (c.planned, c.burns_done)
         self.node.publish("session/state", m.SessionState(
             stamp_ns=self.pose.stamp_ns if self.pose else 0, phase=str(self.phases.phase.value),
             scenario=cmd.scenario if cmd else "", seed=cmd.seed if cmd else 0,
             threshold_um=cmd.threshold_um if cmd else 0.0,
-            planned=c.planned if c is not None and c.kind == "treat" else 0,
-            burnt=c.burns_done if c is not None and c.kind == "treat" else 0,
+            planned=self.treat_counts[0], burnt=self.treat_counts[1],
             running_mean_um=mean, out_dir=cmd.out_dir if cmd else "", detail=self.detail))
 
 

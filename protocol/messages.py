@@ -122,12 +122,17 @@ class LaserFire(Message):
 
 @dataclass
 class DeviceEnable(Message):
-    """Servo enable and laser arming. Disabling the laser always wins."""
+    """Servo enable and laser arming. Disabling the laser always wins.
+
+    The laser is armed only while both the session and the controller say so: a message whose
+    source starts with "orchestrator" sets the session's permission (a disarm there is a veto that
+    holds until the orchestrator re-arms); any other source requests arming. So a controller's arm
+    that crosses an abort in flight stays ineffective. The permission starts granted."""
     SCHEMA = "micron.DeviceEnable"
     stamp_ns: int = F("int", unit="ns")
     enabled: bool = F("bool")
     laser_armed: bool = F("bool")
-    source: str = F("str", doc="who sent it")
+    source: str = F("str", doc="who sent it; 'orchestrator...' is the session's permission")
 
 
 @dataclass

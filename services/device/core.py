@@ -5,8 +5,12 @@ closed): a missing condition counts as false.
 """
 from __future__ import annotations
 
+import dataclasses
+
 from protocol import messages as m
 from services.device.driver import Commands
+
+SESSION_SOURCE = "orchestrator"   # DeviceEnable.source prefix of the session's permission
 
 
 def fire_refusals(fire: m.LaserFire, laser_armed: bool) -> list[str]:
@@ -24,7 +28,9 @@ class CommandBuffer:
         self.received: dict[int, int] = {}    # stamp -> commands received stamped with it (lockstep)
         self.pending = Commands()
         self.enabled = False
-        self.laser_armed = False
+        self.laser_armed = False          # effective: the session permits and the controller asks
+        self.session_permits = True
+        self.arm_requested = False
         self.refused: list[m.LaserEvent] = []
 
     def goal(self, msg: m.Goal) -> None:
@@ -38,10 +44,15 @@ class CommandBuffer:
                 del self.received[k]
 
     def enable(self, msg: m.DeviceEnable) -> None:
-        self.count(msg.stamp_ns)
-        self.pending.enable = msg
+        if msg.source.startswith(SESSION_SOURCE):
+            # the session's permission: not one of the controller's counted tick commands
+            self.session_permits = msg.laser_armed
+        else:
+            self.count(msg.stamp_ns)
+            self.arm_requested = msg.laser_armed
         # arming is the laser's own enable: the manual trials fire with the manipulator locked
-        self.enabled, self.laser_armed = msg.enabled, msg.laser_armed
+        self.enabled, self.laser_armed = msg.enabled, self.session_permits and self.arm_requested
+        self.pending.enable = dataclasses.replace(msg, laser_armed=self.laser_armed)
         if not self.laser_armed:
             # disarming wins over any fire queued before it
             self.pending.fire.clear()

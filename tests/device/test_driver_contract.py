@@ -120,3 +120,25 @@ def test_the_device_node_refuses_fires_missing_a_condition():
     buf.fire(m.LaserFire(stamp_ns=0, target_id=2, beam_error_um=0, conditions=full), 6)
     buf.enable(m.DeviceEnable(stamp_ns=0, enabled=True, laser_armed=False, source="t"))
     assert not buf.take()[0].fire
+
+
+def test_a_session_disarm_vetoes_a_controller_arm_that_crosses_it():
+    """An abort's disarm from the orchestrator holds against a controller arm sent before the
+    controller heard of the abort (the keys travel apart), until the orchestrator re-arms."""
+    full = {c: True for c in m.FIRE_CONDITIONS}
+    fire = lambda tid: m.LaserFire(stamp_ns=0, target_id=tid, beam_error_um=0, conditions=full)
+    buf = CommandBuffer()
+    buf.enable(m.DeviceEnable(stamp_ns=0, enabled=True, laser_armed=True, source="controller"))
+    assert buf.laser_armed                      # no orchestrator: the permission starts granted
+    buf.enable(m.DeviceEnable(stamp_ns=1, enabled=False, laser_armed=False, source="orchestrator: abort command"))
+    buf.enable(m.DeviceEnable(stamp_ns=2, enabled=True, laser_armed=True, source="controller"))
+    assert not buf.laser_armed
+    buf.fire(fire(1), 3)
+    cmds, refused = buf.take()
+    assert not cmds.fire and refused[0].refusals == ["laser_not_armed"]
+    assert cmds.enable.laser_armed is False     # the driver is told the effective state
+    assert buf.received.get(1) is None          # the session's message is not a counted tick command
+    buf.enable(m.DeviceEnable(stamp_ns=4, enabled=True, laser_armed=True, source="orchestrator: treat"))
+    assert buf.laser_armed                      # the controller still asks: armed again
+    buf.enable(m.DeviceEnable(stamp_ns=5, enabled=True, laser_armed=False, source="controller"))
+    assert not buf.laser_armed

@@ -1,0 +1,102 @@
+"""Abort through the live orchestrator service, from each phase that lasts long enough to be caught.
+
+The session is driven only by `session/cmd` (as a monitor would), on the real processes. After each
+abort: the session's state is `aborted`, the orchestrator's first word to the device after the
+command is a disable (laser disarmed), the device then reports the laser disarmed, and
+`result.json` records the abort. `plan` lasts milliseconds (a computation, no motion), so it cannot
+be caught from outside; its abort is covered by the pure phase machine
+(tests/orchestrator/test_orchestrator_phases.py), like every other phase's.
+"""
+from __future__ import annotations
+
+import json
+import threading
+import time
+
+import pytest
+
+import protocol
+from orchestrator.launcher import Launcher, free_port
+from orchestrator.watch import wait_for_services
+from protocol import keys as K
+from protocol import messages as m
+from services import zconfig
+from tests.e2e_helpers import ROOT, short_pattern
+
+pytestmark = pytest.mark.slow
+SERVICES = ["hardware_sim", "vision", "controller", "orchestrator", "scoring"]
+
+
+class Watch:
+    def __init__(self, session):
+        self.lock = threading.Lock()
+        self.states: list[m.SessionState] = []
+        self.enables: list[tuple[float, m.DeviceEnable]] = []
+        self.devices: list[tuple[float, m.DeviceStatus]] = []
+        self.subs = [session.declare_subscriber(K.key("session/state"), self._cb(m.SessionState, self.states, False)),
+                     session.declare_subscriber(K.key("device/cmd/enable"), self._cb(m.DeviceEnable, self.enables, True)),
+                     session.declare_subscriber(K.key("device/status"), self._cb(m.DeviceStatus, self.devices, True))]
+
+    def _cb(self, cls, store, stamped):
+        def cb(sample):
+            msg = protocol.decode(sample.payload.to_bytes(), cls, str(sample.key_expr))
+            with self.lock:
+                store.append((time.monotonic(), msg) if stamped else msg)
+        return cb
+
+    def phase(self, out_dir: str) -> str | None:
+        with self.lock:
+            mine = [s for s in self.states if s.out_dir == out_dir]
+        return mine[-1].phase if mine else None
+
+    def wait(self, pred, timeout_s: float) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if pred():
+                return True
+            time.sleep(0.02)
+        return False
+
+
+@pytest.fixture(scope="module")
+def rig(tmp_path_factory):
+    base = tmp_path_factory.mktemp("abort")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    launcher = Launcher(endpoint=ep, only=SERVICES, log_dir=base / "logs",
+                        env={"MICRON_SESSION_CONFIG": str(ROOT / "configs" / "session-quick.yaml"),
+                             "MICRON_RUNS_DIR": str(base / "runs")})
+    launcher.start()
+    try:
+        beats = wait_for_services(SERVICES, ep, timeout_s=60)
+        assert set(SERVICES) <= set(beats), f"silent: {set(SERVICES) - set(beats)}"
+        with zconfig.open_client(ep) as s:
+            yield s, Watch(s), base
+    finally:
+        launcher.stop()
+
+
+@pytest.mark.parametrize("phase", ["calibrate", "reconstruct", "treat", "paused"])
+def test_abort_from_phase_disables_the_laser_first(rig, phase):
+    session, watch, base = rig
+    out = str(base / f"run-{phase}")
+    pattern = short_pattern(base / "targets.json")
+    cmd = lambda c, **kw: session.put(K.key("session/cmd"), m.SessionCommand(
+        command=c, scenario="clamped", threshold_um=100.0, rate_hz=1.0, seed=5, pattern=str(pattern),
+        out_dir=out, request_id=int(time.time_ns() & 0xFFFFFFFF), until="", **kw).encode())
+    cmd("start")
+    target = "reconstruct" if phase == "paused" else phase
+    assert watch.wait(lambda: watch.phase(out) == target, 120), f"never reached {target}: {watch.phase(out)}"
+    if phase == "paused":
+        cmd("pause")
+        assert watch.wait(lambda: watch.phase(out) == "paused", 10), watch.phase(out)
+    t_abort = time.monotonic()
+    cmd("abort")
+    assert watch.wait(lambda: watch.phase(out) == "aborted", 30), f"not aborted: {watch.phase(out)}"
+    with watch.lock:
+        after = [e for t, e in watch.enables if t >= t_abort]
+    assert after, "no enable command after the abort"
+    assert not after[0].enabled and not after[0].laser_armed, after[0]
+    assert all(not e.laser_armed for e in after), after
+    assert watch.wait(lambda: any(t > t_abort and not d.laser_armed for t, d in list(watch.devices)), 10)
+    result = json.loads((base / f"run-{phase}" / "result.json").read_text())
+    assert "aborted" in result and result["status"] != 0, result
