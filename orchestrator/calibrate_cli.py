@@ -9,7 +9,7 @@ import numpy as np
 
 from orchestrator import patterns
 from orchestrator.session_cli import add_session_args, run_session
-from services.scoring.calibration_check import TruthWatch, evaluate
+from services.scoring.calibration_check import TruthWatch, evaluate, tip_detector_error_px
 
 
 def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
@@ -26,11 +26,12 @@ def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
     pattern = patterns.paper_pattern().targets_uv_mm
     result = evaluate(vision_cal, plane, watch.latest(), pattern, np.asarray(plane["pattern_centre_mm"]))
     beam = watch.beam_errors_um()
+    detector = tip_detector_error_px(session["calibration"].get("tip_px"), watch)
     result.update({
         "reprojection_px": {"before": vision_cal["reprojection_before_px"], "after": vision_cal["reprojection_after_px"]},
         "M_left": vision_cal["M_left"], "M_right": vision_cal["M_right"], "H": plane["H"],
         "beam_3d_rms_um": float(np.sqrt(np.mean(beam ** 2))) if beam.size else None, "beam_frames": int(beam.size),
-        "scenario": args.scenario, "seed": args.seed,
+        "scenario": args.scenario, "seed": args.seed, "tip_detector_px": detector,
     })
     result["plane"].update(inliers=plane.get("inliers"), samples=plane.get("samples"), rms_um=plane.get("rms_um"))
     # one file: vision's own calibration (loadable without recalibrating) plus the figures against truth
@@ -45,6 +46,10 @@ def report(r: dict) -> str:
     return "\n".join([
         f"calibration  scenario {r['scenario']} seed {r['seed']}",
         f"  reprojection error   before {r['reprojection_px']['before']:.3f} px   after {r['reprojection_px']['after']:.3f} px",
+        (f"  tip detector         {r['tip_detector_px']['mean_px']:.3f} px mean vs the true tip "
+         f"(spread u, v: {r['tip_detector_px']['std_uv_px'][0]:.3f}, {r['tip_detector_px']['std_uv_px'][1]:.3f} px;"
+         f" after/detector = {r['reprojection_px']['after'] / r['tip_detector_px']['mean_px']:.2f})"
+         if r.get("tip_detector_px") else "  tip detector         not measured (no truth at the scan's frames)"),
         f"  tip offset (mm)      recovered ({o[0]:+.4f}, {o[1]:+.4f}, {o[2]:.4f})   truth ({t[0]:+.4f}, {t[1]:+.4f}, {t[2]:.4f})",
         f"  tip offset error     {r['tip_offset_error_um']:.1f} um  (x, y, z: "
         + ", ".join(f"{v:+.1f}" for v in r["tip_offset_error_xyz_um"]) + " um)",

@@ -15,6 +15,7 @@ import protocol
 from protocol import keys as K
 from protocol import messages as m
 from services import zconfig
+from services.vision.geometry import project
 
 
 class TruthWatch:
@@ -88,3 +89,23 @@ def evaluate(calibration: dict, surface: dict, truth: m.SimTruth, pattern_uv_mm:
         "plane": {"normal": n.tolist(), "point_mm": p0.tolist(), "normal_error_deg": angle_deg(n, n_true),
                   "depth_error_um": float(depth_um.max()), "depth_error_rms_um": float(np.sqrt(np.mean(depth_um ** 2)))},
     }
+
+
+def tip_detector_error_px(tip_px: dict | None, watch) -> dict | None:
+    """The tip detector's own error on the calibration scan: the detections the fit used against
+    the true tip projected by the true cameras, as the same statistic as the reprojection error
+    (mean Euclidean px over both images), plus the per-axis spread."""
+    if not tip_px:
+        return None
+    errs = []
+    for stamp, xl, xr in zip(tip_px["stamp_ns"], tip_px["left"], tip_px["right"]):
+        t = watch.truth.get(stamp)
+        if t is None:
+            continue
+        errs.append(np.concatenate([np.asarray(xl) - project(t.M_left, t.tip_mm[None])[0],
+                                    np.asarray(xr) - project(t.M_right, t.tip_mm[None])[0]]))
+    if not errs:
+        return None
+    e = np.array(errs).reshape(-1, 2)       # rows: left, right, left, ... (u, v)
+    return {"mean_px": float(np.mean(np.linalg.norm(e, axis=1))), "std_uv_px": e.std(axis=0).tolist(),
+            "bias_uv_px": e.mean(axis=0).tolist(), "frames": len(errs)}

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
 from services.node import Node, serve
-from services.vision.pipeline import FramePipeline, PairResult, VisionHistory
+from services.vision.pipeline import POSE_MEAN_HALF_NS, FramePipeline, PairResult, VisionHistory, mean_pose
 
 log = logging.getLogger("micron.vision")
 FRAME_PERIOD_NS = 34_000_000   # a little over 1/30 s: the last trigger before a stamp is at most this old
@@ -32,7 +32,8 @@ class VisionNode:
         self.history = VisionHistory()
         self.left: dict[int, m.CameraFrame] = {}
         self.right: dict[int, m.CameraFrame] = {}
-        self.poses: deque = deque(maxlen=200)     # recent (stamp_ns, p_mm, R)
+        self.poses: deque = deque(maxlen=200)     # recent (stamp_ns, p_mm, q_xyzw)
+        self.awaiting_mean: deque = deque()       # frame stamps whose +-5 ms pose window is still open
         self.waiting: deque = deque()             # frame pairs whose pose has not arrived yet
         self.last_stamp = -1
         self.calibration: m.Calibration | None = None
@@ -52,6 +53,11 @@ class VisionNode:
             self.reset()
         self.last_stamp = pose.stamp_ns
         self.poses.append((pose.stamp_ns, pose.platform_p_mm, pose.platform_q_xyzw))
+        while self.awaiting_mean and self.awaiting_mean[0] + POSE_MEAN_HALF_NS <= pose.stamp_ns:
+            stamp = self.awaiting_mean.popleft()
+            mean = mean_pose(self.poses, stamp)
+            if mean is not None:
+                self.history.set_mean_pose(stamp, mean)
         while self.waiting and self.waiting[0][0].stamp_ns <= pose.stamp_ns:
             self.process(*self.waiting.popleft())
 
@@ -59,6 +65,7 @@ class VisionNode:
         """The device clock went back (a simulator reset): the old run's samples are not this run's."""
         self.history = VisionHistory()
         self.waiting.clear()
+        self.awaiting_mean.clear()
         self.left.clear()
         self.right.clear()
         self.poses.clear()
@@ -102,6 +109,7 @@ class VisionNode:
             res = PairResult(None, None, False, "processing_error", None, None, None, False, None)
         elapsed = time.perf_counter_ns() - t0
         self.history.add(left.stamp_ns, res, self.pose_at(left.stamp_ns))
+        self.awaiting_mean.append(left.stamp_ns)
         z2, z3 = np.zeros(2), np.zeros(3)
         self.node.publish("vision/result", m.VisionResult(
             stamp_ns=left.stamp_ns, seq=left.seq,
@@ -153,7 +161,7 @@ class VisionNode:
 
     def set_calibration(self, cal: m.Calibration) -> None:
         self.calibration = cal
-        self.pipeline.set_calibration(cal.M_left, cal.M_right)
+        self.pipeline.set_calibration(cal.M_left, cal.M_right, cal.tip_offset_mm)
         self.node.publish("vision/calibration", cal)
 
     def load(self, path: str) -> m.Calibration:

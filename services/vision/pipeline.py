@@ -8,16 +8,18 @@ from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
 from services.vision import detect
 from services.vision.calibrate import CalibrationResult, calibrate
-from services.vision.geometry import triangulate
-from services.vision.reconstruct import fit_plane, plane_homography
+from services.vision.geometry import camera_centre_mm, triangulate
+from services.vision.reconstruct import beam_on_probe_ray_mm, fit_plane, plane_homography
 
 HISTORY_FRAMES = 30 * 120     # two minutes of frame pairs
 L0_NOMINAL_MM = 54.0          # conventions.md: nominal tool length, zero bend
 PLANE_RANSAC_MM = 0.05        # inlier distance for the plane fit: a few times the beam's 3D noise
+POSE_MEAN_HALF_NS = 10_000_000  # calibration and reconstruction use the ASAP mean over +-10 ms of a trigger
 
 
 @dataclass
@@ -49,10 +51,27 @@ def _pair_reason(left: str, right: str) -> str:
     return left if left != "ok" else right
 
 
+def mean_pose(samples, centre_ns: int, half_ns: int = POSE_MEAN_HALF_NS):
+    """(p_mm, R): the mean of the ASAP samples (stamp_ns, p_mm, q_xyzw) within +-half_ns of centre_ns,
+    or None when there are none.
+
+    The ASAP's noise is white at 1 kHz, so 21 samples cut it by sqrt(21) (5 -> 1.1 um per axis); a
+    centred mean of the scan's smooth motion is biased by a*h^2/6, ~0.03 um at its ~1.5 mm/s^2.
+    Used where the frame's pose matters to micrometres and a few ms of delay do not: the calibration
+    (the 3D tip of eq. 4) and the probe-ray reconstruction.
+    """
+    sel = [(p, q) for st, p, q in samples if abs(st - centre_ns) <= half_ns]
+    if not sel:
+        return None
+    return (np.mean([p for p, _ in sel], axis=0),
+            Rotation.from_quat(np.array([q for _, q in sel])).mean().as_matrix())
+
+
 class FramePipeline:
     def __init__(self) -> None:
         self.M_left: np.ndarray | None = None
         self.M_right: np.ndarray | None = None
+        self.tip_offset_mm: np.ndarray | None = None
         # the last valid detections, as search hints for the next frame (a region of interest)
         self.hints: dict[tuple[str, str], np.ndarray | None] = {}
 
@@ -60,8 +79,10 @@ class FramePipeline:
     def calibrated(self) -> bool:
         return self.M_left is not None
 
-    def set_calibration(self, M_left: np.ndarray, M_right: np.ndarray) -> None:
+    def set_calibration(self, M_left: np.ndarray, M_right: np.ndarray,
+                        tip_offset_mm: np.ndarray | None = None) -> None:
         self.M_left, self.M_right = np.asarray(M_left, float), np.asarray(M_right, float)
+        self.tip_offset_mm = None if tip_offset_mm is None else np.asarray(tip_offset_mm, float)
 
     def forget(self) -> None:
         self.hints.clear()
@@ -95,6 +116,7 @@ class VisionHistory:
 
     def __init__(self, maxlen: int = HISTORY_FRAMES) -> None:
         self.items: deque = deque(maxlen=maxlen)
+        self.mean_poses: dict[int, tuple] = {}   # stamp -> mean_pose around it, once its window is complete
         self.last_stamp_ns = -1
         self.last_calibration: CalibrationResult | None = None
 
@@ -102,11 +124,20 @@ class VisionHistory:
         self.items.append((stamp_ns, res, pose))
         self.last_stamp_ns = max(self.last_stamp_ns, stamp_ns)
 
+    def set_mean_pose(self, stamp_ns: int, pose) -> None:
+        self.mean_poses[stamp_ns] = pose
+        if len(self.mean_poses) > self.items.maxlen:
+            for k in sorted(self.mean_poses)[: len(self.mean_poses) - self.items.maxlen]:
+                del self.mean_poses[k]
+
     def window(self, start_ns: int, end_ns: int):
-        return [(s, r, p) for s, r, p in self.items if start_ns <= s <= end_ns]
+        """(stamp, result, pose) in the window; the pose is the mean around the trigger when known."""
+        return [(s, r, self.mean_poses.get(s, p) if p is not None else None)
+                for s, r, p in self.items if start_ns <= s <= end_ns]
 
     def calibrate(self, start_ns: int, end_ns: int, calibration_id: int) -> tuple[m.Calibration, dict]:
-        rows = [(r, p) for _, r, p in self.window(start_ns, end_ns) if r.tip_valid and p is not None]
+        stamped = [(st, r, p) for st, r, p in self.window(start_ns, end_ns) if r.tip_valid and p is not None]
+        rows = [(r, p) for _, r, p in stamped]
         if len(rows) < 12:
             raise ValueError(f"only {len(rows)} frame pairs with the tip found in both images and a pose "
                              f"between {start_ns} and {end_ns} ns (need 12)")
@@ -118,11 +149,26 @@ class VisionHistory:
         tl = np.array([detect.tip_px_with_aspect(r.tip_left, a) for (r, _), a in zip(rows, aspects)])
         tr = np.array([detect.tip_px_with_aspect(r.tip_right, a) for (r, _), a in zip(rows, aspects)])
         res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM)
+        # Second pass: each camera sees the probe from its own side (+-3.3 deg here), which moves the
+        # end-cap correction by ~0.25 px in opposite directions; straight down, that difference became
+        # a disparity bias (~0.3 px, ~30 um of depth for the beam). The first pass locates the cameras.
+        axis = R @ (res.tip_offset_mm / np.linalg.norm(res.tip_offset_mm))
+        tips = p + R @ res.tip_offset_mm
+        sides = []
+        for M, name in ((res.M_left, "tip_left"), (res.M_right, "tip_right")):
+            centre = camera_centre_mm(M)
+            sides.append(np.array([detect.tip_px_with_aspect(getattr(r, name), detect.end_aspect_for_axis(a, centre, t))
+                                   for (r, _), a, t in zip(rows, axis, tips)]))
+        tl, tr = sides
+        res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM)
         self.last_calibration = res
         report = {"samples": res.samples, "inliers": res.inliers,
                   "reprojection_px": {"before": res.reprojection_before_px, "after": res.reprojection_after_px},
                   "tip_offset_mm": res.tip_offset_mm.tolist(), "offset_std_mm": res.offset_std_mm.tolist(),
-                  "converged": bool(res.converged), "notes": list(res.notes)}
+                  "converged": bool(res.converged), "notes": list(res.notes),
+                  # the corrected detections the fit used, so a truth check can measure the detector
+                  "tip_px": {"stamp_ns": [int(st) for st, _, _ in stamped],
+                             "left": np.round(tl, 4).tolist(), "right": np.round(tr, 4).tolist()}}
         return self.to_message(res, calibration_id), report
 
     @staticmethod
@@ -137,14 +183,25 @@ class VisionHistory:
                     surface_id: int) -> tuple[m.Surface, dict]:
         if not pipeline.calibrated:
             raise ValueError("reconstruction needs a calibration first")
-        pts = np.array([r.beam_mm for _, r, _ in self.window(start_ns, end_ns)
-                        if r.beam_valid and r.beam_mm is not None])
-        if len(pts) < 10:
-            raise ValueError(f"only {len(pts)} beam positions between {start_ns} and {end_ns} ns (need 10)")
+        rows = [(r, pose) for _, r, pose in self.window(start_ns, end_ns)
+                if r.beam_valid and r.beam_mm is not None]
+        if len(rows) < 10:
+            raise ValueError(f"only {len(rows)} beam positions between {start_ns} and {end_ns} ns (need 10)")
+        on_ray = pipeline.tip_offset_mm is not None and all(pose is not None for _, pose in rows)
+        if on_ray:
+            # depth from the probe's ray (ASAP), not from the stereo disparity: see beam_on_probe_ray_mm
+            pts = beam_on_probe_ray_mm(pipeline.M_left, pipeline.M_right,
+                                       np.array([r.beam_left_px for r, _ in rows]),
+                                       np.array([r.beam_right_px for r, _ in rows]),
+                                       np.array([pose[0] for _, pose in rows]),
+                                       np.array([pose[1] for _, pose in rows]), pipeline.tip_offset_mm)
+        else:
+            pts = np.array([r.beam_mm for r, _ in rows])
         plane = fit_plane(pts, threshold_mm=PLANE_RANSAC_MM)
         H = plane_homography(pipeline.M_left, pipeline.M_right, plane)
         surf = m.Surface(surface_id=surface_id, normal=plane.normal, point_mm=plane.point_mm, axis_u=plane.axis_u,
                          axis_v=plane.axis_v, inliers=int(plane.inlier_count), samples=int(plane.samples),
                          rms_mm=float(plane.rms_mm), H=H)
         return surf, {"samples": int(plane.samples), "inliers": int(plane.inlier_count),
-                      "rms_um": float(plane.rms_mm * 1e3)}
+                      "rms_um": float(plane.rms_mm * 1e3),
+                      "points": "probe_ray" if on_ray else "stereo"}

@@ -116,3 +116,67 @@ def test_plane_intersect_and_dict_round_trip():
     assert plane.intersect_ray_mm([0, 0, 1], plane.axis_u) is None
     back = Plane.from_dict(plane.to_dict())
     assert np.array_equal(back.normal, plane.normal) and np.array_equal(back.axis_v, plane.axis_v)
+
+
+def _sweep_on_probe_ray(rng, n=150, tilt_deg=25.0):
+    """Platform poses of a beam sweep over the plane z = 0, and the true beam hits."""
+    from scipy.spatial.transform import Rotation
+    from services.vision.synthetic import neutral_rotation
+    off = np.array([-0.69, 0.12, 54.14])
+    R0 = neutral_rotation(tilt_deg)
+    Rs, ps, hits = [], [], []
+    for _ in range(n):
+        R = Rotation.from_rotvec(np.deg2rad(rng.uniform(-4, 4, 3)) * [1, 1, 0]).as_matrix() @ R0
+        axis = R @ off / np.linalg.norm(off)
+        hit = np.array([*rng.uniform(-1.8, 1.8, 2), 0.0])
+        tip = hit - 3.0 / abs(axis[2]) * axis          # 3 mm above the plane along the probe
+        Rs.append(R), ps.append(tip - R @ off), hits.append(hit)
+    return np.array(ps), np.array(Rs), off, np.array(hits)
+
+
+def test_beam_on_probe_ray_is_exact_with_exact_data():
+    from services.vision.reconstruct import beam_on_probe_ray_mm
+    rng = np.random.default_rng(3)
+    M_l, M_r = stereo_rig()
+    p, R, off, hits = _sweep_on_probe_ray(rng)
+    got = beam_on_probe_ray_mm(M_l, M_r, project(M_l, hits), project(M_r, hits), p, R, off)
+    assert np.abs(got - hits).max() < 1e-6
+    with pytest.raises(ValueError, match="differ in length"):
+        beam_on_probe_ray_mm(M_l, M_r, project(M_l, hits), project(M_r, hits)[:-1], p, R, off)
+
+
+def test_probe_ray_keeps_the_plane_level_where_stereo_depth_tilts_it():
+    """A 0.1 deg roll of one camera's matrix (a DLT error well inside the calibration's noise) skews
+    the stereo disparity across the field and tilts the triangulated plane by more than the 0.5 deg
+    goal; on the probe's ray the same matrices tilt it by a quarter of that at most."""
+    from services.vision.reconstruct import beam_on_probe_ray_mm
+    rng = np.random.default_rng(4)
+    M_l, M_r = stereo_rig()
+    p, R, off, hits = _sweep_on_probe_ray(rng)
+    xl = project(M_l, hits) + rng.normal(0, 0.2, (len(hits), 2))
+    xr = project(M_r, hits) + rng.normal(0, 0.2, (len(hits), 2))
+    roll = cv2.getRotationMatrix2D((400.0, 300.0), 0.1, 1.0)
+    M_r_bad = np.vstack([roll, [0, 0, 1]]) @ M_r
+    stereo = fit_plane(triangulate(M_l, M_r_bad, xl, xr), threshold_mm=0.05)
+    on_ray = fit_plane(beam_on_probe_ray_mm(M_l, M_r_bad, xl, xr, p, R, off), threshold_mm=0.05)
+    up = np.array([0.0, 0.0, 1.0])
+    tilt_stereo, tilt_ray = _angle_deg(stereo.normal, up), _angle_deg(on_ray.normal, up)
+    assert tilt_stereo > 0.5 and tilt_ray < 0.25 and tilt_ray < tilt_stereo / 4, (tilt_stereo, tilt_ray)
+
+
+def test_mean_pose_averages_the_window_around_the_trigger():
+    from scipy.spatial.transform import Rotation
+    from services.vision.pipeline import mean_pose
+    rng = np.random.default_rng(5)
+    q0 = Rotation.from_euler("xyz", [10, -20, 30], degrees=True)
+    samples = []
+    for k in range(-20, 21):   # 1 kHz, moving at 1.5 mm/s along x, 5 um white noise
+        p = np.array([1.5e-3 * k, 0.0, 0.0]) + rng.normal(0, 5e-3, 3)
+        q = (Rotation.from_rotvec(rng.normal(0, 5e-5, 3)) * q0).as_quat()
+        samples.append((1_000_000_000 + k * 1_000_000, p, q))
+    p, R = mean_pose(samples, 1_000_000_000, half_ns=5_000_000)
+    noise_um = [np.linalg.norm(mean_pose(samples, 1_000_000_000 + k * 1_000_000, half_ns=5_000_000)[0]
+                               - [1.5e-3 * k, 0, 0]) * 1e3 for k in range(-10, 11)]
+    assert np.mean(noise_um) < 5.0 * np.sqrt(3) / np.sqrt(11) * 1.6   # ~sqrt(11) below one sample's 8.7 um
+    assert np.degrees(np.linalg.norm((Rotation.from_matrix(R) * q0.inv()).as_rotvec())) < 0.01
+    assert mean_pose(samples, 5_000_000_000) is None
