@@ -25,13 +25,15 @@ def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
     plane = session["plane"]
     pattern = patterns.paper_pattern().targets_uv_mm
     result = evaluate(vision_cal, plane, watch.latest(), pattern, np.asarray(plane["pattern_centre_mm"]))
-    beam = watch.beam_errors_um()
+    # the sweep's frames, triangulated with the final (refined) matrices that treatment would use
+    beam = watch.beam_errors_um(np.asarray(vision_cal["M_left"]), np.asarray(vision_cal["M_right"]))
     detector = tip_detector_error_px(session["calibration"].get("tip_px"), watch)
     result.update({
         "reprojection_px": {"before": vision_cal["reprojection_before_px"], "after": vision_cal["reprojection_after_px"]},
         "M_left": vision_cal["M_left"], "M_right": vision_cal["M_right"], "H": plane["H"],
         "beam_3d_rms_um": float(np.sqrt(np.mean(beam ** 2))) if beam.size else None, "beam_frames": int(beam.size),
         "scenario": args.scenario, "seed": args.seed, "tip_detector_px": detector,
+        "refined_tip_reprojection_px": plane.get("refined_tip_reprojection_px"),
     })
     result["plane"].update(inliers=plane.get("inliers"), samples=plane.get("samples"), rms_um=plane.get("rms_um"))
     # one file: vision's own calibration (loadable without recalibrating) plus the figures against truth
@@ -55,7 +57,11 @@ def report(r: dict) -> str:
         + ", ".join(f"{v:+.1f}" for v in r["tip_offset_error_xyz_um"]) + " um)",
         f"  plane                normal error {p['normal_error_deg']:.3f} deg   depth error at the pattern "
         f"{p['depth_error_um']:.1f} um max, {p['depth_error_rms_um']:.1f} um rms   ({p['inliers']}/{p['samples']} inliers)",
+        (f"  matrices refined     with the sweep's beam spots on the probe's ray; the tips reproject to "
+         f"{r['refined_tip_reprojection_px']:.3f} px with them" if r.get("refined_tip_reprojection_px") is not None
+         else "  matrices refined     no (a loaded calibration, or no poses)"),
         f"  beam 3D vs truth     {r['beam_3d_rms_um']:.1f} um rms over {r['beam_frames']} frame pairs"
+        " (the sweep's detections, final matrices)"
         if r["beam_3d_rms_um"] is not None else "  beam 3D vs truth     no calibrated frames",
     ])
 

@@ -276,6 +276,8 @@ class Orchestrator:
                                            height_mm=self.cfg["d_lim_mm"], **self.cfg["reconstruction_sweep"])
         start, end = self.run_trajectory(prog, calibration_id=self.calibration.calibration_id)
         reply = self.vision("reconstruct", start, end)
+        if reply.calibration is not None:      # the matrices were refined with the beam's spots
+            self.calibration = reply.calibration
         self.surface = reply.surface
         s = reply.surface
         tip, axis, _ = self.neutral()

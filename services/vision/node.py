@@ -39,6 +39,7 @@ class VisionNode:
         self.calibration: m.Calibration | None = None
         self.surface: m.Surface | None = None
         self.next_id = 1
+        self.calibration_path = ""    # where the last computed calibration is saved (and re-saved when refined)
         node.subscribe("device/camera/left", lambda f: self.on_frame(f, self.left, self.right))
         node.subscribe("device/camera/right", lambda f: self.on_frame(f, self.right, self.left))
         node.subscribe("device/asap/pose", self.on_pose)
@@ -140,17 +141,23 @@ class VisionNode:
                 cal, report = self.history.calibrate(req.start_ns, req.end_ns, self.next_id)
                 self.next_id += 1
                 self.set_calibration(cal)
-                if req.path:
-                    Path(req.path).parent.mkdir(parents=True, exist_ok=True)
-                    self.history.last_calibration.save(req.path)
+                self.calibration_path = req.path
+                self.save_calibration()
                 return m.VisionReply(ok=True, error="", calibration=cal, surface=None, report=report)
             if req.action == "reconstruct":
                 self.drain_until(req.end_ns)
                 surf, report = self.history.reconstruct(req.start_ns, req.end_ns, self.pipeline, self.next_id)
                 self.next_id += 1
+                cal = None
+                if report.get("matrices_refined"):
+                    # refined matrices: a new calibration id, published before the surface made with them
+                    cal = self.history.to_message(self.history.last_calibration, self.next_id)
+                    self.next_id += 1
+                    self.set_calibration(cal)
+                    self.save_calibration()
                 self.surface = surf
                 self.node.publish("vision/surface", surf)
-                return m.VisionReply(ok=True, error="", calibration=None, surface=surf, report=report)
+                return m.VisionReply(ok=True, error="", calibration=cal, surface=surf, report=report)
             if req.action == "load_calibration":
                 cal = self.load(req.path)
                 return m.VisionReply(ok=True, error="", calibration=cal, surface=None, report={})
@@ -158,6 +165,11 @@ class VisionNode:
         except (ValueError, FileNotFoundError, KeyError) as exc:
             log.warning("vision: %s failed: %s", req.action, exc)
             return m.VisionReply(ok=False, error=f"{req.action}: {exc}", calibration=None, surface=None, report={})
+
+    def save_calibration(self) -> None:
+        if self.calibration_path and self.history.last_calibration is not None:
+            Path(self.calibration_path).parent.mkdir(parents=True, exist_ok=True)
+            self.history.last_calibration.save(self.calibration_path)
 
     def set_calibration(self, cal: m.Calibration) -> None:
         self.calibration = cal

@@ -4,6 +4,7 @@ Pure: images and poses in, results out. The node (node.py) only moves messages.
 """
 from __future__ import annotations
 
+import dataclasses
 from collections import deque
 from dataclasses import dataclass
 
@@ -12,8 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
 from services.vision import detect
-from services.vision.calibrate import CalibrationResult, calibrate
-from services.vision.geometry import camera_centre_mm, triangulate
+from services.vision.calibrate import CalibrationResult, calibrate, tip_positions_mm
+from services.vision.geometry import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
 from services.vision.reconstruct import beam_on_probe_ray_mm, fit_plane, plane_homography
 
 HISTORY_FRAMES = 30 * 120     # two minutes of frame pairs
@@ -119,6 +120,10 @@ class VisionHistory:
         self.mean_poses: dict[int, tuple] = {}   # stamp -> mean_pose around it, once its window is complete
         self.last_stamp_ns = -1
         self.last_calibration: CalibrationResult | None = None
+        # the calibration's inlier correspondences (3D tip, left px, right px): the reconstruction
+        # refines the matrices with them and the beam's spots (None for a loaded calibration)
+        self.calibration_points: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self.refined_tip_reprojection_px: float | None = None
 
     def add(self, stamp_ns: int, res: PairResult, pose) -> None:
         self.items.append((stamp_ns, res, pose))
@@ -162,6 +167,8 @@ class VisionHistory:
         tl, tr = sides
         res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM)
         self.last_calibration = res
+        keep = res.inlier_mask
+        self.calibration_points = (tip_positions_mm(p[keep], R[keep], res.tip_offset_mm), tl[keep], tr[keep])
         report = {"samples": res.samples, "inliers": res.inliers,
                   "reprojection_px": {"before": res.reprojection_before_px, "after": res.reprojection_after_px},
                   "tip_offset_mm": res.tip_offset_mm.tolist(), "offset_std_mm": res.offset_std_mm.tolist(),
@@ -198,10 +205,40 @@ class VisionHistory:
         else:
             pts = np.array([r.beam_mm for r, _ in rows])
         plane = fit_plane(pts, threshold_mm=PLANE_RANSAC_MM)
+        refined = None
+        if on_ray and self.calibration_points is not None and self.last_calibration is not None:
+            refined = self.refine(pts[plane.inlier_mask], np.array([r.beam_left_px for r, _ in rows])[plane.inlier_mask],
+                                  np.array([r.beam_right_px for r, _ in rows])[plane.inlier_mask])
+            pipeline.set_calibration(refined.M_left, refined.M_right, refined.tip_offset_mm)
         H = plane_homography(pipeline.M_left, pipeline.M_right, plane)
         surf = m.Surface(surface_id=surface_id, normal=plane.normal, point_mm=plane.point_mm, axis_u=plane.axis_u,
                          axis_v=plane.axis_v, inliers=int(plane.inlier_count), samples=int(plane.samples),
                          rms_mm=float(plane.rms_mm), H=H)
-        return surf, {"samples": int(plane.samples), "inliers": int(plane.inlier_count),
-                      "rms_um": float(plane.rms_mm * 1e3),
-                      "points": "probe_ray" if on_ray else "stereo"}
+        report = {"samples": int(plane.samples), "inliers": int(plane.inlier_count),
+                  "rms_um": float(plane.rms_mm * 1e3), "points": "probe_ray" if on_ray else "stereo",
+                  "matrices_refined": refined is not None}
+        if refined is not None:
+            report["refined_tip_reprojection_px"] = self.refined_tip_reprojection_px
+        return surf, report
+
+    def refine(self, beam_mm: np.ndarray, beam_left_px: np.ndarray, beam_right_px: np.ndarray) -> CalibrationResult:
+        """The projection matrices again (DLT), from the calibration's tips plus the beam's spots on
+        the probe's ray (3D from the ASAP and the offset, pixels from the beam detector).
+
+        The tips lie 1.2-4.2 mm above the surface and the tip detector is least sure along the
+        shaft, where its error follows the probe's tilt; the DLT turned that into a depth-scale
+        error of ~1 % (beam 3D error 24 um rms at the surface, 49 um at 4 mm). The beam spots sit
+        on the surface itself and the beam detector is unbiased to 0.01 px: with them, 12 um rms
+        (on a recorded clamped session; 13 um on frames left out of the fit). The offset stays.
+        """
+        tips, tl, tr = self.calibration_points
+        X = np.vstack([tips, beam_mm])
+        M_l = dlt_projection(X, np.vstack([tl, beam_left_px]))
+        M_r = dlt_projection(X, np.vstack([tr, beam_right_px]))
+        tip_err = float(np.mean(np.concatenate([reprojection_errors(M_l, tips, tl), reprojection_errors(M_r, tips, tr)])))
+        res = dataclasses.replace(self.last_calibration, M_left=M_l, M_right=M_r, notes=list(self.last_calibration.notes) + [
+            f"matrices refined with {len(beam_mm)} beam spots on the probe's ray; the tips reproject to "
+            f"{tip_err:.3f} px with them"])
+        self.refined_tip_reprojection_px = tip_err
+        self.last_calibration = res
+        return res

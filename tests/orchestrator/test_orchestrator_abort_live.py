@@ -2,8 +2,8 @@
 
 The session is driven only by `session/cmd` (as a monitor would), on the real processes. After each
 abort: the session's state is `aborted`, the orchestrator's first word to the device after the
-command is a disable (laser disarmed), the device then reports the laser disarmed, and
-`result.json` records the abort. `plan` lasts milliseconds (a computation, no motion), so it cannot
+command is a disable (laser disarmed), the device then reports the laser disarmed and stays so
+(a controller's arm still in flight is vetoed), and `result.json` records the abort. `plan` lasts milliseconds (a computation, no motion), so it cannot
 be caught from outside; its abort is covered by the pure phase machine
 (tests/orchestrator/test_orchestrator_phases.py), like every other phase's.
 """
@@ -93,10 +93,17 @@ def test_abort_from_phase_disables_the_laser_first(rig, phase):
     cmd("abort")
     assert watch.wait(lambda: watch.phase(out) == "aborted", 30), f"not aborted: {watch.phase(out)}"
     with watch.lock:
-        after = [e for t, e in watch.enables if t >= t_abort]
-    assert after, "no enable command after the abort"
-    assert not after[0].enabled and not after[0].laser_armed, after[0]
-    assert all(not e.laser_armed for e in after), after
+        mine = [e for t, e in watch.enables if t >= t_abort and e.source.startswith("orchestrator")]
+    # the orchestrator's first word after the abort is a disable, and it never re-arms
+    assert mine, "no enable command from the orchestrator after the abort"
+    assert not mine[0].enabled and not mine[0].laser_armed, mine[0]
+    assert all(not e.laser_armed for e in mine), mine
+    # the device goes disarmed and stays so, whatever a controller still in flight asks for
     assert watch.wait(lambda: any(t > t_abort and not d.laser_armed for t, d in list(watch.devices)), 10)
+    time.sleep(1.5)
+    with watch.lock:
+        statuses = [d for t, d in watch.devices if t > t_abort]
+    first = next(i for i, d in enumerate(statuses) if not d.laser_armed)
+    assert not any(d.laser_armed for d in statuses[first:]), statuses
     result = json.loads((base / f"run-{phase}" / "result.json").read_text())
     assert "aborted" in result and result["status"] != 0, result

@@ -180,3 +180,32 @@ def test_mean_pose_averages_the_window_around_the_trigger():
     assert np.mean(noise_um) < 5.0 * np.sqrt(3) / np.sqrt(11) * 1.6   # ~sqrt(11) below one sample's 8.7 um
     assert np.degrees(np.linalg.norm((Rotation.from_matrix(R) * q0.inv()).as_rotvec())) < 0.01
     assert mean_pose(samples, 5_000_000_000) is None
+
+
+def test_refining_the_matrices_with_beam_spots_on_the_surface_removes_a_depth_scale_error():
+    """Tip detections whose disparity drifts with the tip's height (as the end cap's does with the
+    probe's tilt) give matrices with a depth-scale error; the sweep's beam spots, on the surface and
+    on the probe's ray, put the surface back where it is."""
+    from services.vision.calibrate import calibrate
+    from services.vision.pipeline import VisionHistory
+    from services.vision.synthetic import calibration_data
+    rng = np.random.default_rng(6)
+    data = calibration_data(seed=6, n=300, detect_noise_px=0.15, asap_noise_mm=0.001)
+    h = data.tip_true_mm[:, 2]
+    xr = data.tip_right_px + np.column_stack([0.05 * (h - h.mean()), np.zeros_like(h)])   # 0.05 px/mm drift
+    res = calibrate(data.p_mm, data.R, data.tip_left_px, xr)
+    hist = VisionHistory()
+    hist.last_calibration = res
+    hist.calibration_points = (data.tip_true_mm, data.tip_left_px, xr)
+    surface = np.column_stack([rng.uniform(-1.8, 1.8, (120, 2)), np.zeros(120)])
+    bl = project(data.M_left, surface) + rng.normal(0, 0.08, (120, 2))
+    br = project(data.M_right, surface) + rng.normal(0, 0.08, (120, 2))
+    check = np.column_stack([rng.uniform(-1.5, 1.5, (50, 2)), np.zeros(50)])
+    err_um = lambda M_l, M_r: np.sqrt(np.mean(np.sum((triangulate(M_l, M_r, project(data.M_left, check),
+                                                                  project(data.M_right, check)) - check) ** 2, 1))) * 1e3
+    before = err_um(res.M_left, res.M_right)
+    refined = hist.refine(surface + rng.normal(0, 0.002, surface.shape), bl, br)
+    after = err_um(refined.M_left, refined.M_right)
+    assert before > 8.0 and after < before / 2, (before, after)
+    assert np.allclose(refined.tip_offset_mm, res.tip_offset_mm)
+    assert hist.last_calibration is refined and "refined" in refined.notes[-1]
