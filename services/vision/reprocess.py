@@ -47,6 +47,16 @@ LIMIT_READ_ON = 2000         # records read past --max-frames for the last pairs
 DEFAULT_TOLERANCE_PX = 0.05
 
 
+def _put_bounded(table, key, value) -> int:
+    """Insert into a matching table, dropping its oldest entries beyond MAX_AWAITING; how many went."""
+    table[key] = value
+    dropped = 0
+    while len(table) > MAX_AWAITING:
+        table.popitem(last=False)
+        dropped += 1
+    return dropped
+
+
 class BadRecording(Exception):
     """The file cannot be reprocessed (missing, not MCAP, or without frame pairs)."""
 
@@ -220,10 +230,7 @@ class _VisionReplay:
         got = self.awaiting.pop(k, None)
         if got is None:
             # recorded before its frames (the recorder got them late): matched when they come
-            self.orphans[k] = (rec, cal_index)
-            while len(self.orphans) > MAX_AWAITING:
-                self.orphans.popitem(last=False)
-                self.d.recorded_without_frames += 1
+            self.d.recorded_without_frames += _put_bounded(self.orphans, k, (rec, cal_index))
             return
         if got.cal_index != cal_index and got.rerun is not None:
             before, left, right = got.rerun
@@ -281,14 +288,12 @@ class _VisionReplay:
             return
         before = copy.deepcopy(self.pipeline)     # a few small arrays: hints and matrices
         res, calibrated = self._run(self.pipeline, left, right)
-        got = self.awaiting[k] = _Processed(res, calibrated, latest, (before, left, right))
+        got = _Processed(res, calibrated, latest, (before, left, right))
         # only the newest pairs keep their frames for a re-run: vision runs a frame or two behind
         self.kept.append(got)
         if len(self.kept) > KEEP_FRAMES_PAIRS:
             self.kept.popleft().rerun = None
-        while len(self.awaiting) > MAX_AWAITING:
-            self.awaiting.popitem(last=False)
-            self.d.without_recorded += 1
+        self.d.without_recorded += _put_bounded(self.awaiting, k, got)
 
     def _compare(self, k, got: _Processed, rec: m.VisionResult) -> None:
         d = self.d
@@ -374,10 +379,7 @@ class _TrackerReplay:
         if rec is not None:
             self._compare(k, out, rec)
             return
-        self.awaiting[k] = out
-        while len(self.awaiting) > MAX_AWAITING:
-            self.awaiting.popitem(last=False)
-            self.d.without_recorded += 1
+        self.d.without_recorded += _put_bounded(self.awaiting, k, out)
 
     def on_pose(self, rec: m.TrackerPose) -> None:
         k = (rec.stamp_ns, rec.seq)
@@ -385,10 +387,7 @@ class _TrackerReplay:
         if out is not None:
             self._compare(k, out, rec)
             return
-        self.orphans[k] = rec
-        while len(self.orphans) > MAX_AWAITING:
-            self.orphans.popitem(last=False)
-            self.d.recorded_without_frames += 1
+        self.d.recorded_without_frames += _put_bounded(self.orphans, k, rec)
 
     def _compare(self, k, out, rec: m.TrackerPose) -> None:
         T, pose, lost, healthy = out
