@@ -194,8 +194,11 @@ class VisionHistory:
                 if r.beam_valid and r.beam_mm is not None]
         if len(rows) < 10:
             raise ValueError(f"only {len(rows)} beam positions between {start_ns} and {end_ns} ns (need 10)")
-        on_ray = pipeline.tip_offset_mm is not None and all(pose is not None for _, pose in rows)
+        posed = [(r, pose) for r, pose in rows if pose is not None]
+        # a frame whose pose was lost (real time, a dropped sample) just leaves the ray fit
+        on_ray = pipeline.tip_offset_mm is not None and len(posed) >= 10
         if on_ray:
+            rows = posed
             # depth from the probe's ray (ASAP), not from the stereo disparity: see beam_on_probe_ray_mm
             pts = beam_on_probe_ray_mm(pipeline.M_left, pipeline.M_right,
                                        np.array([r.beam_left_px for r, _ in rows]),
