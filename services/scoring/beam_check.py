@@ -1,0 +1,72 @@
+"""Vision's 3D beam position against the simulator's true hit point, from a session's recording.
+
+    python -m services.scoring.beam_check runs/<dir> [runs/<dir> ...]
+
+Per phase of the session: the reconstruction sweep (vision's triangulation with the calibration's
+matrices) and the treatment (after the refined calibration and the surface: what the controller
+servoed on). The treatment's frames are not among those the matrices were refined with, so its
+figure is the one to quote for the accuracy of the per-frame beam (issue 4: <= 20 um rms, clamped).
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import protocol
+from protocol import messages as m
+from services.recorder import reading
+
+
+def beam_errors_um(path: str | Path) -> dict[str, np.ndarray]:
+    """{"sweep": errors, "treatment": errors} in micrometres, one per valid calibrated frame pair.
+    Sweep: from the first calibration to the first surface; treatment: after the first surface."""
+    want = {"vision/result": m.VisionResult, "sim/truth/state": m.SimTruth,
+            "vision/calibration": m.Calibration, "vision/surface": m.Surface}
+    results, truths, cal_ns, surf_ns = [], {}, [], []
+    for rec in reading.messages(path, topics=lambda t: any(t.endswith(k) for k in want)):
+        rel = next(k for k in want if rec.topic.endswith(k))
+        if rel == "vision/result":
+            results.append((rec.log_time_ns, protocol.decode(rec.data, m.VisionResult, rec.topic)))
+        elif rel == "sim/truth/state":
+            t = protocol.decode(rec.data, m.SimTruth, rec.topic)
+            truths[t.stamp_ns] = t
+        elif rel == "vision/calibration":
+            cal_ns.append(rec.log_time_ns)
+        else:
+            surf_ns.append(rec.log_time_ns)
+    if not cal_ns or not surf_ns:
+        raise SystemExit(f"{path}: no calibration or no surface in the recording")
+    # the first calibration is the scan's; the first surface comes with the refined matrices
+    # (published just before it); both may be republished later
+    sweep_from, first_surf = min(cal_ns), min(surf_ns)
+    out: dict[str, list[float]] = {"sweep": [], "treatment": []}
+    for t_ns, v in results:
+        truth = truths.get(v.stamp_ns)
+        if truth is None or not (v.beam_valid and v.calibrated):
+            continue
+        err = float(np.linalg.norm(v.beam_mm - truth.beam_mm) * 1e3)
+        if sweep_from < t_ns < first_surf:
+            out["sweep"].append(err)
+        elif t_ns > first_surf:
+            out["treatment"].append(err)
+    return {k: np.array(v) for k, v in out.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(prog="python -m services.scoring.beam_check", description=__doc__.split("\n\n")[0])
+    ap.add_argument("runs", nargs="+", type=Path, help="run folders (with session.mcap) or .mcap files")
+    args = ap.parse_args(argv)
+    for run in args.runs:
+        path = run / "session.mcap" if run.is_dir() else run
+        errs = beam_errors_um(path)
+        parts = [f"{k} {np.sqrt(np.mean(e ** 2)):.1f} um rms over {e.size}" if e.size else f"{k}: no frames"
+                 for k, e in errs.items()]
+        print(f"{run}: beam 3D vs truth: " + "; ".join(parts))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
