@@ -138,8 +138,8 @@ def test_disabled_returns_to_neutral(clamped: World, goal_for):
     assert np.allclose(tr.platform_R, neutral.platform_R, atol=1e-12)
 
 
-def test_manual_scenario_is_locked(goal_for):
-    w = World.from_scenario("manual", seed=1)
+def test_a_locked_manipulator_ignores_goals(goal_for):
+    w = World.from_scenario("manual", seed=1, overrides={"manipulator": {"locked": True}})
     t0 = w.truth().tip_mm
     w.set_enabled(True)
     w.set_goal(goal_for(w, w.aim_point_mm + [1.0, 0.0, 0.0]), w.rcm_mm, w.tool.nominal_offset_mm)

@@ -25,7 +25,8 @@ def test_scenario_differences():
     c, h, m, ph = (load_sim_params(n) for n in SCENARIOS)
     assert not c.hand.tremor.enabled and not c.hand.drift.enabled
     assert h.hand.tremor.enabled and h.hand.drift.enabled
-    assert m.manipulator.locked and m.operator.enabled and m.hand.tremor.enabled
+    # manual: the controller locks the servo for the treatment; the hardware is not locked
+    assert not m.manipulator.locked and m.operator.enabled and m.hand.tremor.enabled
     assert ph.eye.kind == "sphere" and ph.eye.texture == "retina" and ph.eye.motion.enabled
     assert ph.eye.sphere_radius_mm == 12.5
 
