@@ -15,6 +15,22 @@ FIXED_SURFACE = (("clamped", 20, 1.0), ("clamped", 50, 1.0), ("clamped", 100, 1.
 PHANTOM = (("phantom", 100, 1.0),)
 
 
+def _completed(run_dir: Path) -> dict | None:
+    """A run's result when it completed (session.json says done, result.json validates), else None."""
+    try:
+        status = json.loads((run_dir / "session.json").read_text()).get("status")
+        result = json.loads((run_dir / "result.json").read_text())
+    except (OSError, ValueError):
+        return None
+    if status != "done" or "invalid" in result:
+        return None
+    try:
+        report.validate_result(result)
+    except report.ResultError:
+        return None
+    return result
+
+
 def run_table(args: argparse.Namespace) -> int:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -30,7 +46,12 @@ def run_table(args: argparse.Namespace) -> int:
             run = argparse.Namespace(**{**vars(args), "scenario": scenario, "threshold_um": threshold, "rate_hz": rate,
                                         "seed": seed, "out": str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{seed}"),
                                         "pattern": None, "realtime": False, "quiet": True})
-            code, result = run_session(run)
+            done = _completed(Path(run.out)) if args.resume else None
+            if done is not None:
+                print(f"bench: {run.out}: completed before, kept (--resume)")
+                code, result = 0, done
+            else:
+                code, result = run_session(run)
             if code == 0 and result is not None:
                 result["setting"] = report.setting_of(result)
                 results.append(result)
@@ -65,4 +86,6 @@ def register(sub) -> None:
     t.add_argument("--seed0", type=int, default=1, help="trial k uses seed seed0 + k")
     t.add_argument("--no-phantom", action="store_true", help="leave out the eye-phantom column")
     t.add_argument("--only", nargs="*", default=None, help="setting keys, e.g. clamped_50um handheld_auto_100um")
+    t.add_argument("--resume", action="store_true",
+                   help="keep the runs under --out that completed before (an interrupted table goes on)")
     t.set_defaults(func=run_table, out="runs/table1")

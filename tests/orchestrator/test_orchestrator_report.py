@@ -153,3 +153,22 @@ def test_table1_aggregates_trials_and_draws_fig8(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     im = cv2.imread(str(png))
     assert im is not None and im.shape[0] > 300 and im.shape[1] > 600
+
+
+def test_bench_resume_keeps_only_completed_valid_runs(tmp_path):
+    from orchestrator.bench_cli import _completed
+    res = _trial()
+    run = tmp_path / "clamped-50um-1hz-s1"
+    run.mkdir()
+    assert _completed(run) is None                                   # nothing there
+    write_result(run / "result.json", res)
+    (run / "session.json").write_text(json.dumps({"status": "aborted"}))
+    assert _completed(run) is None                                   # an aborted run is redone
+    (run / "session.json").write_text(json.dumps({"status": "done"}))
+    assert _completed(run)["summary"] == json.loads(json.dumps(res))["summary"]
+    bad = copy.deepcopy(res)
+    bad["summary"].pop("time_s")
+    (run / "result.json").write_text(json.dumps(bad))
+    assert _completed(run) is None                                   # a broken result is redone
+    (run / "result.json").write_text("")
+    assert _completed(run) is None
