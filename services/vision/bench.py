@@ -7,6 +7,11 @@ between frames, so the detector tracks from its previous detections as it would 
 own renderer instead. Frames are rendered first, then processed in order several times; prints the
 median and 90th percentile per pair of wall time and of this process's CPU time. The target is a
 median of 3 ms or less on the 2-core machine.
+
+--detector pipeline (the default) times what the vision service runs, FramePipeline (pixel hints:
+the tip searched anew near its last pixel, two refinement passes); --detector tracking times
+StereoDetector (the tip refined straight from its last axis, one pass), faster but it lags a
+moving tool.
 """
 from __future__ import annotations
 
@@ -17,6 +22,13 @@ import cv2
 import numpy as np
 
 from services.vision.detect import StereoDetector
+from services.vision.pipeline import FramePipeline
+
+
+def _pipeline(M_l, M_r) -> FramePipeline:
+    p = FramePipeline()
+    p.set_calibration(M_l, M_r)
+    return p
 
 
 def _sim_frames(n: int, scenario: str, seed: int):
@@ -45,12 +57,13 @@ def _synthetic_frames(n: int, seed: int):
 
 
 def run(pairs: int = 60, scenario: str = "clamped", seed: int = 1, synthetic: bool = False,
-        repeats: int = 3) -> dict:
+        repeats: int = 3, detector: str = "pipeline") -> dict:
     frames, M_l, M_r = _synthetic_frames(pairs, seed) if synthetic else _sim_frames(pairs, scenario, seed)
     wall, cpu = [], []
     valid = 0
     for _ in range(repeats):
-        det = StereoDetector(M_l, M_r)  # fresh: the first pair searches whole frames
+        # fresh: the first pair searches whole frames
+        det = _pipeline(M_l, M_r) if detector == "pipeline" else StereoDetector(M_l, M_r)
         for left, right in frames:
             t0, c0 = time.perf_counter(), time.process_time()
             out = det.process(left, right)
@@ -70,11 +83,13 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--synthetic", action="store_true", help="use the tests' renderer, not hardware_sim")
     ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
+    ap.add_argument("--detector", choices=("pipeline", "tracking"), default="pipeline",
+                    help="pipeline: the vision service's FramePipeline; tracking: StereoDetector")
     a = ap.parse_args(argv)
     if a.threads is not None:
         cv2.setNumThreads(a.threads)
-    r = run(a.pairs, a.scenario, a.seed, a.synthetic)
-    src = "synthetic" if a.synthetic else f"hardware_sim {a.scenario} seed {a.seed}"
+    r = run(a.pairs, a.scenario, a.seed, a.synthetic, detector=a.detector)
+    src = ("synthetic" if a.synthetic else f"hardware_sim {a.scenario} seed {a.seed}") + f", {a.detector} detector"
     print(f"{src}: {r['pairs']} pairs ({r['valid_pairs']} with beam and tip valid), "
           f"OpenCV threads {r['opencv_threads']}")
     print(f"per pair: median {r['wall_median_ms']:.2f} ms wall (p90 {r['wall_p90_ms']:.2f}), "
