@@ -18,7 +18,8 @@ from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
 from services.node import Node, serve
-from services.vision.pipeline import POSE_MEAN_HALF_NS, FramePipeline, PairResult, VisionHistory, mean_pose
+from services.vision.pipeline import (POSE_MEAN_HALF_NS, FramePairs, FramePipeline, VisionHistory, failed_pair,
+                                      mean_pose)
 
 log = logging.getLogger("micron.vision")
 FRAME_PERIOD_NS = 34_000_000   # a little over 1/30 s: the last trigger before a stamp is at most this old
@@ -30,18 +31,17 @@ class VisionNode:
         self.node = node
         self.pipeline = FramePipeline()
         self.history = VisionHistory()
-        self.left: dict[int, m.CameraFrame] = {}
-        self.right: dict[int, m.CameraFrame] = {}
+        self.pairs = FramePairs()
         self.poses: deque = deque(maxlen=200)     # recent (stamp_ns, p_mm, q_xyzw)
-        self.awaiting_mean: deque = deque()       # frame stamps whose +-5 ms pose window is still open
+        self.awaiting_mean: deque = deque()       # frame stamps whose pose-mean window is still open
         self.waiting: deque = deque()             # frame pairs whose pose has not arrived yet
         self.last_stamp = -1
         self.calibration: m.Calibration | None = None
         self.surface: m.Surface | None = None
         self.next_id = 1
         self.calibration_path = ""    # where the last computed calibration is saved (and re-saved when refined)
-        node.subscribe("device/camera/left", lambda f: self.on_frame(f, self.left, self.right))
-        node.subscribe("device/camera/right", lambda f: self.on_frame(f, self.right, self.left))
+        node.subscribe("device/camera/left", lambda f: self.on_frame(f, "left"))
+        node.subscribe("device/camera/right", lambda f: self.on_frame(f, "right"))
         node.subscribe("device/asap/pose", self.on_pose)
         node.queryable("vision/rpc", self.on_request)
         node.liveliness_token("lockstep/vision")
@@ -67,22 +67,15 @@ class VisionNode:
         self.history = VisionHistory()
         self.waiting.clear()
         self.awaiting_mean.clear()
-        self.left.clear()
-        self.right.clear()
+        self.pairs.clear()
         self.poses.clear()
         self.pipeline.forget()
 
-    def on_frame(self, frame: m.CameraFrame, mine: dict, other: dict) -> None:
-        mine[frame.seq] = frame
-        partner = other.get(frame.seq)
-        if partner is None:
-            for d in (mine, other):  # a pair whose partner never came is dropped, not kept forever
-                for seq in [s for s in d if s < frame.seq - 10]:
-                    d.pop(seq)
+    def on_frame(self, frame: m.CameraFrame, side: str) -> None:
+        pair = self.pairs.add(frame, side)
+        if pair is None:
             return
-        left, right = (frame, partner) if frame.camera == "left" else (partner, frame)
-        self.left.pop(frame.seq, None)
-        self.right.pop(frame.seq, None)
+        left, right = pair
         if self.last_stamp >= left.stamp_ns:
             self.process(left, right)
         else:
@@ -107,7 +100,7 @@ class VisionNode:
             self.node.last_error = f"frame {left.seq}: {type(exc).__name__}: {exc}"
             if self.node.stats["processing_errors"] <= 5:
                 log.exception("vision: frame pair %d failed", left.seq)
-            res = PairResult(None, None, False, "processing_error", None, None, None, False, None)
+            res = failed_pair()
         elapsed = time.perf_counter_ns() - t0
         self.history.add(left.stamp_ns, res, self.pose_at(left.stamp_ns))
         self.awaiting_mean.append(left.stamp_ns)

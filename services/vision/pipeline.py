@@ -38,6 +38,39 @@ class PairResult:
     tip_right: object = None
 
 
+def failed_pair() -> PairResult:
+    """The answer for a frame pair whose processing raised: an invalid beam, so nothing fires on it."""
+    return PairResult(None, None, False, "processing_error", None, None, None, False, None)
+
+
+PAIR_DROP_SEQS = 10   # a half pair older than this many triggers is dropped, not kept forever
+
+
+class FramePairs:
+    """Left and right frames matched by trigger seq (the two keys travel apart)."""
+
+    def __init__(self) -> None:
+        self.pending: dict[str, dict[int, m.CameraFrame]] = {"left": {}, "right": {}}
+
+    def add(self, frame: m.CameraFrame, side: str):
+        """(left, right) once both frames of this trigger are here, else None. `side`: the key's."""
+        mine, other = self.pending[side], self.pending["right" if side == "left" else "left"]
+        mine[frame.seq] = frame
+        partner = other.get(frame.seq)
+        if partner is None:
+            for d in (mine, other):
+                for seq in [s for s in d if s < frame.seq - PAIR_DROP_SEQS]:
+                    d.pop(seq)
+            return None
+        mine.pop(frame.seq)
+        other.pop(frame.seq)
+        return (frame, partner) if frame.camera == "left" else (partner, frame)
+
+    def clear(self) -> None:
+        for d in self.pending.values():
+            d.clear()
+
+
 def _px(d) -> np.ndarray | None:
     return np.array([d.u_px, d.v_px], dtype=float) if d.valid else None
 
@@ -123,7 +156,6 @@ class VisionHistory:
         # the calibration's inlier correspondences (3D tip, left px, right px): the reconstruction
         # refines the matrices with them and the beam's spots (None for a loaded calibration)
         self.calibration_points: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self.refined_tip_reprojection_px: float | None = None
 
     def add(self, stamp_ns: int, res: PairResult, pose) -> None:
         self.items.append((stamp_ns, res, pose))
@@ -131,9 +163,8 @@ class VisionHistory:
 
     def set_mean_pose(self, stamp_ns: int, pose) -> None:
         self.mean_poses[stamp_ns] = pose
-        if len(self.mean_poses) > self.items.maxlen:
-            for k in sorted(self.mean_poses)[: len(self.mean_poses) - self.items.maxlen]:
-                del self.mean_poses[k]
+        while len(self.mean_poses) > self.items.maxlen:   # stamps come in order: the first is the oldest
+            del self.mean_poses[next(iter(self.mean_poses))]
 
     def window(self, start_ns: int, end_ns: int):
         """(stamp, result, pose) in the window; the pose is the mean around the trigger when known."""
@@ -158,7 +189,7 @@ class VisionHistory:
         # end-cap correction by ~0.25 px in opposite directions; straight down, that difference became
         # a disparity bias (~0.3 px, ~30 um of depth for the beam). The first pass locates the cameras.
         axis = R @ (res.tip_offset_mm / np.linalg.norm(res.tip_offset_mm))
-        tips = p + R @ res.tip_offset_mm
+        tips = tip_positions_mm(p, R, res.tip_offset_mm)
         sides = []
         for M, name in ((res.M_left, "tip_left"), (res.M_right, "tip_right")):
             centre = camera_centre_mm(M)
@@ -199,19 +230,18 @@ class VisionHistory:
         on_ray = pipeline.tip_offset_mm is not None and len(posed) >= 10
         if on_ray:
             rows = posed
+            bl, br = np.array([r.beam_left_px for r, _ in rows]), np.array([r.beam_right_px for r, _ in rows])
             # depth from the probe's ray (ASAP), not from the stereo disparity: see beam_on_probe_ray_mm
-            pts = beam_on_probe_ray_mm(pipeline.M_left, pipeline.M_right,
-                                       np.array([r.beam_left_px for r, _ in rows]),
-                                       np.array([r.beam_right_px for r, _ in rows]),
+            pts = beam_on_probe_ray_mm(pipeline.M_left, pipeline.M_right, bl, br,
                                        np.array([pose[0] for _, pose in rows]),
                                        np.array([pose[1] for _, pose in rows]), pipeline.tip_offset_mm)
         else:
             pts = np.array([r.beam_mm for r, _ in rows])
         plane = fit_plane(pts, threshold_mm=PLANE_RANSAC_MM)
-        refined = None
+        refined = tip_err_px = None
         if on_ray and self.calibration_points is not None and self.last_calibration is not None:
-            refined = self.refine(pts[plane.inlier_mask], np.array([r.beam_left_px for r, _ in rows])[plane.inlier_mask],
-                                  np.array([r.beam_right_px for r, _ in rows])[plane.inlier_mask])
+            keep = plane.inlier_mask
+            refined, tip_err_px = self.refine(pts[keep], bl[keep], br[keep])
             pipeline.set_calibration(refined.M_left, refined.M_right, refined.tip_offset_mm)
         H = plane_homography(pipeline.M_left, pipeline.M_right, plane)
         surf = m.Surface(surface_id=surface_id, normal=plane.normal, point_mm=plane.point_mm, axis_u=plane.axis_u,
@@ -221,10 +251,11 @@ class VisionHistory:
                   "rms_um": float(plane.rms_mm * 1e3), "points": "probe_ray" if on_ray else "stereo",
                   "matrices_refined": refined is not None}
         if refined is not None:
-            report["refined_tip_reprojection_px"] = self.refined_tip_reprojection_px
+            report["refined_tip_reprojection_px"] = tip_err_px
         return surf, report
 
-    def refine(self, beam_mm: np.ndarray, beam_left_px: np.ndarray, beam_right_px: np.ndarray) -> CalibrationResult:
+    def refine(self, beam_mm: np.ndarray, beam_left_px: np.ndarray,
+               beam_right_px: np.ndarray) -> tuple[CalibrationResult, float]:
         """The projection matrices again (DLT), from the calibration's tips plus the beam's spots on
         the probe's ray (3D from the ASAP and the offset, pixels from the beam detector).
 
@@ -233,6 +264,7 @@ class VisionHistory:
         error of ~1 % (beam 3D error 24 um rms at the surface, 49 um at 4 mm). The beam spots sit
         on the surface itself and the beam detector is unbiased to 0.01 px: with them, 12 um rms
         (on a recorded clamped session; 13 um on frames left out of the fit). The offset stays.
+        Also returns the tips' mean reprojection error with the refined matrices (px).
         """
         tips, tl, tr = self.calibration_points
         X = np.vstack([tips, beam_mm])
@@ -242,6 +274,5 @@ class VisionHistory:
         res = dataclasses.replace(self.last_calibration, M_left=M_l, M_right=M_r, notes=list(self.last_calibration.notes) + [
             f"matrices refined with {len(beam_mm)} beam spots on the probe's ray; the tips reproject to "
             f"{tip_err:.3f} px with them"])
-        self.refined_tip_reprojection_px = tip_err
         self.last_calibration = res
-        return res
+        return res, tip_err

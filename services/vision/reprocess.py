@@ -35,9 +35,8 @@ from protocol import messages as m
 from protocol.codec import DecodeError
 from services.recorder import reading
 from services.recorder.mcap_writer import peek
-from services.vision.pipeline import FramePipeline, PairResult
+from services.vision.pipeline import FramePairs, FramePipeline, PairResult, failed_pair
 
-PAIR_DROP_SEQS = 10          # node.py: a half pair older than this many seqs is dropped
 # the newest pairs keep their frames (2.9 MB a pair) for a re-run with a calibration vision set
 # while they were in its queue: vision runs a frame or two behind the recorder
 KEEP_FRAMES_PAIRS = 16
@@ -182,8 +181,7 @@ class _VisionReplay:
     def __init__(self, tolerance_px: float):
         self.pipeline = FramePipeline()
         self.tol_px = tolerance_px
-        self.left: dict[int, m.CameraFrame] = {}
-        self.right: dict[int, m.CameraFrame] = {}
+        self.pairs = FramePairs()
         self.awaiting: OrderedDict = OrderedDict()   # (stamp, seq) -> _Processed, oldest first
         self.orphans: OrderedDict = OrderedDict()    # (stamp, seq) -> (VisionResult, cal index) before its frames
         self.kept: deque = deque()                   # the awaiting pairs that still hold their frames
@@ -198,8 +196,7 @@ class _VisionReplay:
         """node.on_pose: a clock going back is a new run (node.reset). True when it reset."""
         went_back = stamp_ns < self.last_pose_ns
         if went_back:
-            self.left.clear()
-            self.right.clear()
+            self.pairs.clear()
             self.orphans.clear()      # a result of the new run is matched with the new run's frames
             self.pipeline.forget()
         self.last_pose_ns = stamp_ns
@@ -210,18 +207,11 @@ class _VisionReplay:
         self.pipeline.set_calibration(cal.M_left, cal.M_right, cal.tip_offset_mm)
 
     def on_frame(self, frame: m.CameraFrame, side: str) -> None:
-        """node.on_frame: pair by seq, drop a half pair 10 seqs old."""
-        mine, other = (self.left, self.right) if side == "left" else (self.right, self.left)
-        mine[frame.seq] = frame
-        partner = other.get(frame.seq)
-        if partner is None:
-            for d in (mine, other):
-                for seq in [s for s in d if s < frame.seq - PAIR_DROP_SEQS]:
-                    d.pop(seq)
+        """node.on_frame: the same pairing (FramePairs)."""
+        pair = self.pairs.add(frame, side)
+        if pair is None:
             return
-        left, right = (frame, partner) if frame.camera == "left" else (partner, frame)
-        self.left.pop(frame.seq, None)
-        self.right.pop(frame.seq, None)
+        left, right = pair
         self._process(left, right)
 
     def on_result(self, rec: m.VisionResult) -> None:
@@ -266,7 +256,7 @@ class _VisionReplay:
         except Exception:
             # node.process: a failure is an invalid beam with its reason, and the run goes on
             self.d.processing_errors += 1
-            res = PairResult(None, None, False, "processing_error", None, None, None, False, None)
+            res = failed_pair()
         return res, pipeline.calibrated
 
     def _process(self, left: m.CameraFrame, right: m.CameraFrame) -> None:
