@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import os
 import time
 from pathlib import Path
 
@@ -17,8 +18,7 @@ from scipy.spatial.transform import Rotation
 
 import protocol
 from orchestrator import motion, patterns
-from orchestrator.errors import OrchestratorError
-from orchestrator.errors import ResultError
+from orchestrator.errors import OrchestratorError, ResultError
 from orchestrator.phases import PhaseMachine
 from orchestrator.report import default_versions, validate_result
 from protocol import messages as m
@@ -42,7 +42,6 @@ class _Finished(Exception):
 
 def load_session_config(path: Path | None = None) -> dict:
     """configs/session.yaml, or the file MICRON_SESSION_CONFIG names (merged over it)."""
-    import os
     cfg = yaml.safe_load((CONFIGS / "session.yaml").read_text())
     override = path or os.environ.get("MICRON_SESSION_CONFIG")
     if override:
@@ -108,9 +107,13 @@ class Orchestrator:
             if action == "disable_laser":
                 self.disable_laser("pause")
             elif action == "arm_laser" and self.phases.phase == "treat":
-                self.node.publish("device/cmd/enable", m.DeviceEnable(
-                    stamp_ns=self.pose.stamp_ns if self.pose else 0, enabled=True, laser_armed=True,
-                    source="orchestrator: resume"))
+                self.permit_laser("resume")
+
+    def permit_laser(self, why: str) -> None:
+        """The session's permission to arm: the device arms only with it and the controller's request."""
+        self.node.publish("device/cmd/enable", m.DeviceEnable(stamp_ns=self.pose.stamp_ns if self.pose else 0,
+                                                             enabled=True, laser_armed=True,
+                                                             source=f"orchestrator: {why}"))
 
     def disable_laser(self, why: str) -> None:
         stamp = self.pose.stamp_ns if self.pose else 0
@@ -312,10 +315,7 @@ class Orchestrator:
     def treat(self, cmd: m.SessionCommand, plan: m.Plan) -> dict:
         how = self.cfg["scenarios"].get(cmd.scenario, {"mode": "automated", "tracking": False})
         targets = np.array([t.p_mm for t in plan.targets])
-        # the session's permission to arm (the device arms only with it and the controller's request)
-        self.node.publish("device/cmd/enable", m.DeviceEnable(
-            stamp_ns=self.pose.stamp_ns if self.pose else 0, enabled=True, laser_armed=True,
-            source="orchestrator: treat"))
+        self.permit_laser("treat")
         pid = self.send_program("treat", targets_mm=targets, target_ids=np.array([t.target_id for t in plan.targets]),
                                 threshold_um=float(cmd.threshold_um), rcm_mm=self.plan_rcm, mode=how["mode"],
                                 rate_hz=float(cmd.rate_hz or 1.0), zones=self.plan_zones, tracking=bool(how["tracking"]),

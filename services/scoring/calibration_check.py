@@ -54,14 +54,14 @@ class TruthWatch:
         with self.lock:
             return self.truth[max(self.truth)]
 
-    def beam_errors_um(self, M_left: np.ndarray | None = None, M_right: np.ndarray | None = None) -> np.ndarray:
-        """3D beam error per calibrated frame pair against the true hit point: vision's own
-        triangulation, or its detections triangulated with the given (final) matrices."""
+    def beam_errors_um(self, M_left: np.ndarray, M_right: np.ndarray) -> np.ndarray:
+        """3D beam error per calibrated frame pair against the true hit point, vision's detections
+        triangulated with the given (final) matrices."""
         with self.lock:
             rows = [(self.vision[s], self.truth[s]) for s in self.vision if s in self.truth]
         rows = [(v, t) for v, t in rows if v.beam_valid and v.calibrated]
-        if M_left is None or not rows:
-            return np.array([np.linalg.norm(v.beam_mm - t.beam_mm) * 1e3 for v, t in rows])
+        if not rows:
+            return np.zeros(0)
         X = triangulate(np.asarray(M_left), np.asarray(M_right), np.array([v.beam_left_px for v, _ in rows]),
                         np.array([v.beam_right_px for v, _ in rows]))
         return np.linalg.norm(X - np.array([t.beam_mm for _, t in rows]), axis=1) * 1e3

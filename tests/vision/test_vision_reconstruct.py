@@ -204,7 +204,7 @@ def test_refining_the_matrices_with_beam_spots_on_the_surface_removes_a_depth_sc
     err_um = lambda M_l, M_r: np.sqrt(np.mean(np.sum((triangulate(M_l, M_r, project(data.M_left, check),
                                                                   project(data.M_right, check)) - check) ** 2, 1))) * 1e3
     before = err_um(res.M_left, res.M_right)
-    refined = hist.refine(surface + rng.normal(0, 0.002, surface.shape), bl, br)
+    refined, _ = hist.refine(surface + rng.normal(0, 0.002, surface.shape), bl, br)
     after = err_um(refined.M_left, refined.M_right)
     assert before > 8.0 and after < before / 2, (before, after)
     assert np.allclose(refined.tip_offset_mm, res.tip_offset_mm)
