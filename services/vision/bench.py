@@ -8,10 +8,9 @@ own renderer instead. Frames are rendered first, then processed in order several
 median and 90th percentile per pair of wall time and of this process's CPU time. The target is a
 median of 3 ms or less on the 2-core machine.
 
---detector pipeline (the default) times what the vision service runs, FramePipeline (pixel hints:
-the tip searched anew near its last pixel, two refinement passes); --detector tracking times
-StereoDetector (the tip refined straight from its last axis, one pass), faster but it lags a
-moving tool.
+--detector pipeline (the default) times what the vision service runs, FramePipeline; --detector
+tracking times StereoDetector (the same detectors, plus the end cap's aspect from the probe's 3D
+axis). OpenCV runs on one thread, as in the vision service (--threads to change it).
 """
 from __future__ import annotations
 
@@ -82,12 +81,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--scenario", default="clamped")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--synthetic", action="store_true", help="use the tests' renderer, not hardware_sim")
-    ap.add_argument("--threads", type=int, default=None, help="cv2.setNumThreads (default: OpenCV's)")
+    ap.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads (the vision service uses 1)")
     ap.add_argument("--detector", choices=("pipeline", "tracking"), default="pipeline",
                     help="pipeline: the vision service's FramePipeline; tracking: StereoDetector")
     a = ap.parse_args(argv)
-    if a.threads is not None:
-        cv2.setNumThreads(a.threads)
+    cv2.setNumThreads(a.threads)
     r = run(a.pairs, a.scenario, a.seed, a.synthetic, detector=a.detector)
     src = ("synthetic" if a.synthetic else f"hardware_sim {a.scenario} seed {a.seed}") + f", {a.detector} detector"
     print(f"{src}: {r['pairs']} pairs ({r['valid_pairs']} with beam and tip valid), "

@@ -23,38 +23,75 @@ SATURATED_MIN_DN = 180  # a flash leaves every channel of a washed-out pixel at 
 
 # ---------------------------------------------------------------- shared helpers
 
-def coarse_view(image_bgr: np.ndarray) -> np.ndarray:
-    """The frame downsampled 4x. Bilinear at 4x reads 2x2 pixels per output: fast, and the spots
-    searched for (beam sigma 4-6 px, tool 25 px, burns 20 px) survive it."""
-    h, w = image_bgr.shape[:2]
-    return cv2.resize(image_bgr, (w // DOWNSAMPLE, h // DOWNSAMPLE), interpolation=cv2.INTER_LINEAR)
+SPARSE_STEP = 12        # the frame-wide statistics read every 12th pixel of every 12th row (3,350)
+
+
+class CoarseFrame:
+    """A frame and its 4x-downsampled view, each part made only when a detector asks for it.
+
+    The view is bilinear at 4x (each coarse pixel averages 2x2 full-resolution pixels): the spots
+    searched for (beam sigma 4-6 px, tool 25 px, burns 20 px) survive it. A tracked frame needs only
+    the window the beam is searched in and a sparse sample (the surface's brightness, the flash);
+    the whole view's resize reads half the frame (~0.1 ms of a 1.5 ms image). Beam and tip share
+    one CoarseFrame, so what they both use is made once.
+    """
+
+    def __init__(self, image_bgr: np.ndarray) -> None:
+        _check_image(image_bgr)
+        self.image = image_bgr
+        h, w = image_bgr.shape[:2]
+        self.shape = (h // DOWNSAMPLE, w // DOWNSAMPLE)
+        self._small: np.ndarray | None = None
+        self._sample: np.ndarray | None = None
+        self._stats: dict = {}
+
+    @property
+    def small(self) -> np.ndarray:
+        """The whole coarse view."""
+        if self._small is None:
+            self._small = cv2.resize(self.image, self.shape[::-1], interpolation=cv2.INTER_LINEAR)
+        return self._small
+
+    def region(self, y0: int, y1: int, x0: int, x1: int) -> np.ndarray:
+        """small[y0:y1, x0:x1]; without the whole view, only that box is resized (coarse pixel j
+        reads full-resolution pixels 4j+1 and 4j+2 alone, so the values are the same)."""
+        if self._small is not None:
+            return self._small[y0:y1, x0:x1]
+        d = DOWNSAMPLE
+        return cv2.resize(self.image[d * y0:d * y1, d * x0:d * x1], (x1 - x0, y1 - y0),
+                          interpolation=cv2.INTER_LINEAR)
+
+    def _sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Max channel, min channel and channel mean of every SPARSE_STEP-th pixel: plenty for a
+        frame's medians and fractions."""
+        if self._sample is None:
+            k = SPARSE_STEP
+            px = self.image[k // 2::k, k // 2::k]
+            b, g, r = px[..., 0], px[..., 1], px[..., 2]
+            lum = (b.astype(np.float32) + g + r) / 3.0
+            self._sample = (cv2.max(cv2.max(b, g), r).ravel(), cv2.min(cv2.min(b, g), r).ravel(), lum.ravel())
+        return self._sample
+
+    def stats(self, level: int, fraction: float) -> tuple[float, bool]:
+        """(brightness, saturated): the surface's typical brightness (median of the max channel,
+        robust to the tool and burns), and whether the laser flash washed the frame out (at least
+        `fraction` of the pixels clipped at `level` in some channel and bright in all)."""
+        key = (level, fraction)
+        if key not in self._stats:
+            hi, lo, _ = self._sampled()
+            washed = cv2.countNonZero(((hi >= level) & (lo >= SATURATED_MIN_DN)).astype(np.uint8))
+            self._stats[key] = (_median(hi), bool(washed >= fraction * hi.size))
+        return self._stats[key]
+
+    @property
+    def typical_lum(self) -> float:
+        """Median over the frame of the channels' mean."""
+        return _median(self._sampled()[2])
 
 
 def _coarse_to_full(x: float) -> float:
     # cv2.resize maps output pixel j to input coordinate (j + 0.5) * s - 0.5.
     return (x + 0.5) * DOWNSAMPLE - 0.5
-
-
-_FRAME_CACHE: tuple = (None, None, None)  # (coarse view, (level, fraction), (brightness, saturated))
-
-
-def _frame_stats(small: np.ndarray, level: int, fraction: float) -> tuple[float, bool]:
-    """Brightness and saturation of a coarse view, computed once when beam and tip share it.
-    (One tuple, replaced whole, so concurrent callers never mix two frames' values.)"""
-    global _FRAME_CACHE
-    cached_small, key, stats = _FRAME_CACHE
-    if cached_small is not small or key != (level, fraction):
-        stats = (_brightness(small), _is_saturated(small, level, fraction))
-        _FRAME_CACHE = (small, (level, fraction), stats)
-    return stats
-
-
-def _is_saturated(small: np.ndarray, level: int, fraction: float) -> bool:
-    """Washed out by the laser flash: most pixels clipped in some channel and bright in all."""
-    hi = cv2.max(cv2.max(small[..., 0], small[..., 1]), small[..., 2])
-    lo = cv2.min(cv2.min(small[..., 0], small[..., 1]), small[..., 2])
-    washed = (hi >= level) & (lo >= SATURATED_MIN_DN)
-    return cv2.countNonZero(washed.astype(np.uint8)) >= fraction * lo.size
 
 
 def _median(x: np.ndarray) -> np.ndarray | float:
@@ -158,13 +195,13 @@ def _window(shape, hint_px, radius_px: float) -> tuple[np.ndarray, tuple[int, in
 
 
 def detect_beam(image_bgr: np.ndarray, hint_px=None, params: BeamParams | None = None,
-                small: np.ndarray | None = None) -> BeamDetection:
+                frame: CoarseFrame | None = None) -> BeamDetection:
     """Find the red aiming beam: sub-pixel centre, or why not.
 
     hint_px (u, v): search only within hint_radius_px of it (the previous detection; the caller
     retries without a hint when that fails); if nothing is found there and the surface at the hint
-    has turned dark, the beam is on the burn it just made: low_contrast. small: the frame's
-    coarse_view, if the caller already made it.
+    has turned dark, the beam is on the burn it just made: low_contrast. frame:
+    the CoarseFrame of image_bgr, when the caller shares one with the tip detector.
     Reasons: saturated (the laser flash washed the frame out); ok / low_contrast (a spot whose
     redness above the surface is at least min_contrast_ok / only min_contrast_found); ambiguous
     (a bright spot and a second at least ambiguous_ratio as strong); low_contrast also when no
@@ -172,26 +209,24 @@ def detect_beam(image_bgr: np.ndarray, hint_px=None, params: BeamParams | None =
     patch (the beam on a burn reflects little); not_found otherwise. u_px, v_px are the best
     estimate for ok, low_contrast and ambiguous, NaN otherwise.
     """
-    _check_image(image_bgr)
+    frame = frame if frame is not None else CoarseFrame(image_bgr)
     P = params or BeamParams()
-    if small is None:
-        small = coarse_view(image_bgr)
-    bright, saturated = _frame_stats(small, P.saturated_level, P.saturated_fraction)
+    bright, saturated = frame.stats(P.saturated_level, P.saturated_fraction)
     if saturated:
         return _no_beam("saturated")
     sig_c = P.sigma_px / DOWNSAMPLE
-    window = _window(small.shape[:2], hint_px, P.hint_radius_px)
+    window = _window(frame.shape, hint_px, P.hint_radius_px)
     if window is None:
-        red = _spot_filter(_redness(small), sig_c)
+        red = _spot_filter(_redness(frame.small), sig_c)
     else:
         # Tracking: filter only the part of the coarse frame the window (plus the ring) needs.
         mask, (y0, y1, x0, x1) = window
-        red = np.full(small.shape[:2], -np.inf, np.float32)
+        red = np.full(frame.shape, -np.inf, np.float32)
         if mask.size:
             pad = _ring_kernel(sig_c).shape[0] // 2 + 2
-            Y0, Y1 = max(y0 - pad, 0), min(y1 + pad, small.shape[0])
-            X0, X1 = max(x0 - pad, 0), min(x1 + pad, small.shape[1])
-            sub = _spot_filter(_redness(small[Y0:Y1, X0:X1]), sig_c)[y0 - Y0:y1 - Y0, x0 - X0:x1 - X0]
+            Y0, Y1 = max(y0 - pad, 0), min(y1 + pad, frame.shape[0])
+            X0, X1 = max(x0 - pad, 0), min(x1 + pad, frame.shape[1])
+            sub = _spot_filter(_redness(frame.region(Y0, Y1, X0, X1)), sig_c)[y0 - Y0:y1 - Y0, x0 - X0:x1 - X0]
             red[y0:y1, x0:x1] = np.where(mask > 0, sub, -np.inf)
     # Up to max_candidates coarse peaks, strongest first; keep those that refine to a spot with
     # enough contrast, whose background ring lies inside the image (at the border half the ring is
@@ -207,9 +242,9 @@ def detect_beam(image_bgr: np.ndarray, hint_px=None, params: BeamParams | None =
         if spots and peak < 0.8 * P.ambiguous_ratio * peak1:
             break  # too weak to make the first spot ambiguous
         peak1 = max(peak1, peak)
+        cu, cv = _subpixel_peak(red, loc)
         cv2.circle(red, loc, int(np.ceil(4 * sig_c)), -np.inf, -1)
-        u, v, contrast, area = _refine_beam(image_bgr, _coarse_to_full(loc[0]), _coarse_to_full(loc[1]),
-                                            P, bright)
+        u, v, contrast, area = _refine_beam(image_bgr, _coarse_to_full(cu), _coarse_to_full(cv), P, bright)
         if (contrast >= P.min_contrast_found and np.isfinite(u)
                 and margin <= u <= w_img - 1 - margin and margin <= v <= h_img - 1 - margin):
             spots.append((contrast, u, v, area))
@@ -224,24 +259,40 @@ def detect_beam(image_bgr: np.ndarray, hint_px=None, params: BeamParams | None =
         if len(spots) > 1 and spots[1][0] >= P.ambiguous_ratio * contrast:
             return BeamDetection(False, u, v, "ambiguous", contrast, area)
         return BeamDetection(True, u, v, "ok", contrast, area)
-    dim = _dim_beam(image_bgr, small, bright, window, P)
+    dim = _dim_beam(image_bgr, frame.small, bright, window, P)
     if dim is not None:
         return dim
-    if hint_px is not None and _on_dark_patch(small, hint_px, bright, P):
+    if hint_px is not None and _on_dark_patch(frame, hint_px, P):
         # The beam was just here and the surface under it is now dark: it sits on a (new) burn.
         return BeamDetection(False, float(hint_px[0]), float(hint_px[1]), "low_contrast",
                              max(peak1, 0.0) if np.isfinite(peak1) else 0.0, 0.0)
     return _no_beam("not_found", max(peak1, 0.0) if np.isfinite(peak1) else 0.0)
 
 
-def _on_dark_patch(small, hint_px, bright: float, P: BeamParams) -> bool:
+def _subpixel_peak(values: np.ndarray, loc: tuple[int, int]) -> tuple[float, float]:
+    """The peak at loc (x, y) to a fraction of a coarse pixel, by a parabola through it and its two
+    neighbours in each direction: the full-resolution refinement then starts within ~1 px and
+    mostly needs one window instead of two."""
+    x, y = loc
+    out = [float(x), float(y)]
+    for k, (lo, hi) in enumerate(((values[y, x - 1] if x > 0 else np.nan, values[y, x + 1] if x + 1 < values.shape[1] else np.nan),
+                                  (values[y - 1, x] if y > 0 else np.nan, values[y + 1, x] if y + 1 < values.shape[0] else np.nan))):
+        den = lo - 2.0 * values[y, x] + hi
+        if np.isfinite(den) and den < 0:
+            out[k] += float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5))
+    return out[0], out[1]
+
+
+def _on_dark_patch(frame: CoarseFrame, hint_px, P: BeamParams) -> bool:
     """Is the surface around hint_px much darker (mean of the channels) than the frame's?"""
     cu, cv = (np.asarray(hint_px, float) + 0.5) / DOWNSAMPLE - 0.5
     r = max(1, int(round(1.5 * P.sigma_px / DOWNSAMPLE)))
     c0, r0 = max(int(round(cu)) - r, 0), max(int(round(cv)) - r, 0)
-    patch = small[r0:int(round(cv)) + r + 1, c0:int(round(cu)) + r + 1].astype(np.float32)
-    typical = float(np.median(small[::3, ::3].astype(np.float32).mean(axis=2)))
-    return patch.size > 0 and float(patch.mean()) < P.dark_patch_fraction * typical
+    c1, r1 = min(int(round(cu)) + r + 1, frame.shape[1]), min(int(round(cv)) + r + 1, frame.shape[0])
+    if c0 >= c1 or r0 >= r1:
+        return False
+    patch = frame.region(r0, r1, c0, c1).astype(np.float32)
+    return float(patch.mean()) < P.dark_patch_fraction * frame.typical_lum
 
 
 def _dim_beam(image_bgr, small, bright: float, window, P: BeamParams) -> BeamDetection | None:
@@ -403,10 +454,18 @@ class TipParams:
     # end_aspect_for_axis to compute it per frame from the probe's 3D axis.
     end_aspect: float = 0.9
     corridor_length_px: float = 120.0  # shaft length behind the tip used for axis and width
+    recentre_length_px: float = 50.0   # ... by a pass that only re-centres the strip for the next
     saturated_level: int = 245
     saturated_fraction: float = 0.5
     hint_radius_px: float = 60.0
     track_px: float = 25.0         # tracking from the previous tip is trusted up to this move
+    # A refinement pass after the first starts its strip this far past where a square end of the
+    # same area would end (the end cap's apex is ~2.4 px past it), so the cut lies ~5 px behind the
+    # tip: the mass beyond it sums fewer noisy slices than a cut further back (on hardware_sim
+    # sweeps, 0.100 px mean error against 0.111 with a 2 px lead, 0.136 with the strip at the tip),
+    # and stays behind the cap for starts a few px off. Independent of end_aspect, so that
+    # tip_px_with_aspect stays exact.
+    strip_lead_px: float = 6.5
 
 
 @dataclass
@@ -437,40 +496,33 @@ def _tool_mask(bgr: np.ndarray, bright: float, P: TipParams) -> np.ndarray:
     return ((hi < P.dark_fraction * bright) & (chroma <= P.grey_max_chroma)).astype(np.uint8)
 
 
-def _brightness(small: np.ndarray) -> float:
-    """The surface's typical brightness (max channel), robust to the tool and burns."""
-    sub = small[::3, ::3]  # 3,000 samples are plenty for a median
-    hi = cv2.max(cv2.max(sub[..., 0], sub[..., 1]), sub[..., 2])
-    return _median(hi.ravel())
-
-
 def detect_tip(image_bgr: np.ndarray, hint=None, params: TipParams | None = None,
-               small: np.ndarray | None = None) -> TipDetection:
+               frame: CoarseFrame | None = None) -> TipDetection:
     """Find the tool tip: the far end, from the image border, of the dark grey shaft.
 
     The shaft is the dark grey connected component that touches the border and is elongated (burns
     are round and rarely touch the border). hint: the previous TipDetection (tracking: refine
     straight from its position and axis, falling back to the full search if the tip moved too far),
-    or a pixel (u, v) (prefer the component passing nearest it).
+    or a pixel (u, v) (prefer the component passing nearest it). frame: the CoarseFrame of
+    image_bgr, when the caller shares one with the beam detector.
     """
-    _check_image(image_bgr)
+    frame = frame if frame is not None else CoarseFrame(image_bgr)
     P = params or TipParams()
-    if small is None:
-        small = coarse_view(image_bgr)
-    bright, saturated = _frame_stats(small, P.saturated_level, P.saturated_fraction)
+    bright, saturated = frame.stats(P.saturated_level, P.saturated_fraction)
     if saturated:
         return _no_tip("saturated")
     hint_px = None
     if isinstance(hint, TipDetection):
         if hint.valid and np.isfinite(hint.tool_level):
-            tracked = _refine_tip(image_bgr, hint.uv_px, hint.axis, bright, hint.tool_level, P,
-                                  passes=1)
+            apex = hint.uv_px + hint.axis * (hint.end_aspect * hint.width_px / 2)
+            tracked = _refine_tip(image_bgr, apex, hint.axis, bright, hint.tool_level, P)
             if (tracked.valid and np.hypot(tracked.u_px - hint.u_px, tracked.v_px - hint.v_px) < P.track_px
                     and abs(tracked.width_px / hint.width_px - 1.0) < 0.25):
                 return tracked
             hint_px = hint.uv_px
     elif hint is not None:
         hint_px = hint
+    small = frame.small
     mask = _tool_mask(small, bright, P)
     n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     hs, ws = mask.shape
@@ -550,22 +602,25 @@ def _coverage(strip: np.ndarray, shaft: np.ndarray, t: np.ndarray, half_width: f
     unmixed between the surface's colour and the shaft's rim colour, so anti-aliased edges get
     their fractions on any surface (the polished shaft's bright stripe lies inside and does not
     matter). Rim samples off that mixing line (vessels, burns, the beam) and samples away from the
-    shaft get 0."""
+    shaft get 0. t: each row's offset across the shaft (the bands are rows of the strip)."""
     at = np.abs(t)
-    inner = (shaft > 0) & (at < half_width - 3.0)
-    rim = (cv2.dilate(shaft, np.ones((5, 5), np.uint8)) > 0) & ~inner
-    far = at >= half_width + 4.0
-    limb = (shaft > 0) & (at > half_width - 4.5) & (at < half_width - 1.5)
-    if far.sum() < 20 or limb.sum() < 10:
+    inner_rows = at < half_width - 3.0
+    far_rows = at >= half_width + 4.0
+    limb_rows = (at > half_width - 4.5) & (at < half_width - 1.5)
+    limb = shaft[limb_rows] > 0
+    if np.count_nonzero(far_rows) * strip.shape[1] < 20 or np.count_nonzero(limb) < 10:
         return None
-    surface = _median(strip[far][::3])  # a third of the samples is plenty for a median
-    tool = _median(strip[limb])
+    surface = _median(strip[far_rows].reshape(-1, 3)[::3])  # a third of the samples is plenty
+    tool = _median(strip[limb_rows][limb])
     diff = surface - tool
     n2 = float(diff @ diff)
     if n2 < 100.0:  # tool and surface indistinguishable
         return None
-    c = np.zeros(shaft.shape, np.float32)
-    c[inner] = 1.0
+    inner = shaft.astype(bool)
+    inner &= inner_rows[:, None]
+    rim = cv2.dilate(shaft, np.ones((5, 5), np.uint8)).astype(bool)
+    rim &= ~inner
+    c = inner.astype(np.float32)
     dp = surface - strip[rim]                 # only the rim needs unmixing
     ci = dp @ diff / n2
     resid2 = np.einsum("ij,ij->i", dp, dp) - ci * ci * n2
@@ -582,70 +637,90 @@ def _refine_tip(image_bgr, tip0, axis, bright, tool_level, P: TipParams, passes:
     its coverage-weighted mean the centre. The axis is a line fitted to the centres of slices of
     normal width (a burn under the shaft widens its slices, which are left out); the end comes from
     the coverage mass beyond a cut: the shaft up to the tip (w * L) plus the end cap, a
-    half-ellipse (pi w^2 end_aspect / 8), divided by the width. passes: strips resampled; the
-    second uses the axis fitted on the first (tracking, with last frame's axis, needs one).
+    half-ellipse (pi w^2 end_aspect / 8), divided by the width. passes: strips resampled; each
+    after the first is laid on the previous pass's axis and tip, so the strip is centred on the
+    shaft whether the start came from the coarse search (~2 px off) or from last frame's tip (off
+    by the tool's motion: an off-centre strip cuts the shaft's rim unevenly, 2 px of lag at 9 px
+    per frame when only one pass ran).
     """
+    h_img, w_img = image_bgr.shape[:2]
+    origin = np.asarray(tip0, dtype=np.float64).copy()
+    a = np.asarray(axis, dtype=np.float64)
+    width = float(P.width_px)
+    for it in range(passes):
+        # passes before the last only re-centre the strip: a shorter one does (and costs less)
+        corridor_px = P.corridor_length_px if it == passes - 1 else P.recentre_length_px
+        found = _tip_pass(image_bgr, origin, a, width, bright, tool_level, P, corridor_px)
+        if found is None:
+            return _no_tip("not_found")
+        a, width, tip, square_end = found
+        if not (0 <= tip[0] <= w_img - 1 and 0 <= tip[1] <= h_img - 1) or width < 0.3 * P.width_px:
+            return _no_tip("not_found")
+        origin = square_end + a * P.strip_lead_px
+    return TipDetection(True, float(tip[0]), float(tip[1]), "ok", a, width, tool_level, P.end_aspect)
+
+
+def _tip_pass(image_bgr, origin, a, width, bright, tool_level, P: TipParams, corridor_px: float):
+    """One strip laid from `origin` back along -a: (axis, width at the tip, tip, square end), on
+    the fitted centre line, or None when no shaft ends in the strip. The square end is where a
+    flat-ended shaft of the same area would end (the tip plus pi w end_aspect / 8)."""
     h_img, w_img = image_bgr.shape[:2]
     # Near the image border less shaft is visible: shorten the cut and the slab to what is there.
     with np.errstate(divide="ignore"):
-        steps = [(-tip0[i] / -axis[i]) if -axis[i] < 0 else ((lim - 1 - tip0[i]) / -axis[i]) if -axis[i] > 0
+        steps = [(-origin[i] / -a[i]) if -a[i] < 0 else ((lim - 1 - origin[i]) / -a[i]) if -a[i] > 0
                  else np.inf for i, lim in ((0, w_img), (1, h_img))]
-    visible = float(min(steps))  # shaft length in view behind the coarse tip
+    visible = float(min(steps))  # shaft length in view behind the start
     cut_back = float(np.clip(visible - 16.0, 0.75 * P.width_px, 0.8 * P.width_px))
-    L = int(min(P.corridor_length_px, max(visible - 2.0, cut_back + 8.0)))
+    L = int(min(corridor_px, max(visible - 2.0, cut_back + 8.0)))
     ahead = int(P.width_px + 8)
     half_t = int(P.width_px / 2 + 8)
-    origin = np.asarray(tip0, dtype=np.float64).copy()
-    a = np.asarray(axis, dtype=np.float64)
     j_ref = int(round(L - cut_back))  # column j spans s0 + j +- 0.5; the cut is at a boundary
-    width = float(P.width_px)
-    t = np.repeat((np.arange(2 * half_t + 1, dtype=np.float32) - half_t)[:, None], L + ahead, axis=1)
-    for it in range(passes):
-        strip8, inside = _strip(image_bgr, origin, a, -float(L), L + ahead, half_t)
-        hi8 = cv2.max(cv2.max(strip8[..., 0], strip8[..., 1]), strip8[..., 2])
-        lo8 = cv2.min(cv2.min(strip8[..., 0], strip8[..., 1]), strip8[..., 2])
-        strip = strip8.astype(np.float32)
-        hi, lo = hi8.astype(np.float32), lo8.astype(np.float32)
-        dark = hi < 0.5 * (bright + tool_level)
-        dark &= (hi - lo) <= P.grey_max_chroma  # red vessels and the beam are not the tool
-        dark &= inside
-        # Keep only the dark component that holds the shaft (separate burns are other blobs).
-        _, labels = cv2.connectedComponents(dark.astype(np.uint8), connectivity=8)
-        probe_j = max(int(L - min(1.2 * P.width_px, max(visible - 3.0, 0.0))), 0)
-        lab = labels[half_t, probe_j]
-        if lab == 0:
-            col = labels[:, probe_j]
-            if not col.any():
-                return _no_tip("not_found")
-            lab = col[np.argmin(np.where(col > 0, np.abs(np.arange(col.size) - half_t), 10 ** 6))]
-        shaft = (labels == lab).astype(np.uint8)
-        D = _coverage(strip, shaft, t, width / 2)
-        if D is None:
-            return _no_tip("not_found")
-        D[~inside] = 0.0
-        W = D.sum(axis=0)
-        T = (D * t).sum(axis=0)
-        complete = inside.all(axis=0)
-        slab = np.zeros(L + ahead, bool)
-        slab[max(j_ref - 80, 0):j_ref] = True
-        ok = slab & complete & (W > 0)
-        if ok.sum() < 3:
-            return _no_tip("not_found")
-        w_med = _median(W[ok])
-        normal = ok & (np.abs(W - w_med) <= 0.1 * w_med)
-        if normal.sum() < 3:
-            return _no_tip("not_found")
-        width = float(np.mean(W[normal]))
-        s_cols = np.arange(L + ahead, dtype=np.float64) - L
-        beta, alpha = _line_fit(s_cols[normal], T[normal] / W[normal])
-        # Move the axis onto the fitted centre line (after the last pass too: the mass along it
-        # changes only to second order in the small rotation).
-        n_vec = np.array([-a[1], a[0]])
-        origin = origin + alpha * n_vec
-        a = a + beta * n_vec
-        a /= np.linalg.norm(a)
+    t = np.arange(2 * half_t + 1, dtype=np.float32) - half_t   # each row's offset across the shaft
+    strip8, inside = _strip(image_bgr, origin, a, -float(L), L + ahead, half_t)
+    hi8 = cv2.max(cv2.max(strip8[..., 0], strip8[..., 1]), strip8[..., 2])
+    lo8 = cv2.min(cv2.min(strip8[..., 0], strip8[..., 1]), strip8[..., 2])
+    strip = strip8.astype(np.float32)
+    hi, lo = hi8.astype(np.float32), lo8.astype(np.float32)
+    dark = hi < 0.5 * (bright + tool_level)
+    dark &= (hi - lo) <= P.grey_max_chroma  # red vessels and the beam are not the tool
+    dark &= inside
+    # Keep only the dark component that holds the shaft (separate burns are other blobs).
+    _, labels = cv2.connectedComponents(dark.astype(np.uint8), connectivity=8)
+    probe_j = max(int(L - min(1.2 * P.width_px, max(visible - 3.0, 0.0))), 0)
+    lab = labels[half_t, probe_j]
+    if lab == 0:
+        col = labels[:, probe_j]
+        if not col.any():
+            return None
+        lab = col[np.argmin(np.where(col > 0, np.abs(np.arange(col.size) - half_t), 10 ** 6))]
+    shaft = (labels == lab).astype(np.uint8)
+    D = _coverage(strip, shaft, t, width / 2)
+    if D is None:
+        return None
+    D[~inside] = 0.0
+    W = D.sum(axis=0)
+    T = t @ D
+    complete = inside.all(axis=0)
+    slab = np.zeros(L + ahead, bool)
+    slab[max(j_ref - 80, 0):j_ref] = True
+    ok = slab & complete & (W > 0)
+    if ok.sum() < 3:
+        return None
+    w_med = _median(W[ok])
+    normal = ok & (np.abs(W - w_med) <= 0.1 * w_med)
+    if normal.sum() < 3:
+        return None
+    width = float(np.mean(W[normal]))
+    s_cols = np.arange(L + ahead, dtype=np.float64) - L
+    beta, alpha = _line_fit(s_cols[normal], T[normal] / W[normal])
+    # Move the axis onto the fitted centre line (the mass along it changes only to second order in
+    # the small rotation).
+    n_vec = np.array([-a[1], a[0]])
+    origin = origin + alpha * n_vec
+    a = a + beta * n_vec
+    a /= np.linalg.norm(a)
     if W[-3:].max() > 0.2 * width:
-        return _no_tip("not_found")  # the shaft runs on past the strip: the coarse tip was far off
+        return None  # the shaft runs on past the strip: the start was far off
     s_ref = -float(L) + j_ref - 0.5
     # The shaft widens away from the tip (its far end is nearer the cameras: ~0.004 px per px
     # here), enough to bias the length by ~0.3 px if ignored. Fit the width as a line in s over a
@@ -663,11 +738,7 @@ def _refine_tip(image_bgr, tip0, axis, bright, tool_level, P: TipParams, passes:
     for _ in range(3):
         w_tip = w_cut + slope * length
         length = (mass - np.pi * w_tip ** 2 * P.end_aspect / 8 - 0.5 * slope * length ** 2) / w_cut
-    width = float(w_cut + slope * length)
-    tip = origin + a * (s_ref + length)
-    if not (0 <= tip[0] <= w_img - 1 and 0 <= tip[1] <= h_img - 1) or width < 0.3 * P.width_px:
-        return _no_tip("not_found")
-    return TipDetection(True, float(tip[0]), float(tip[1]), "ok", a, width, tool_level, P.end_aspect)
+    return a, float(w_cut + slope * length), origin + a * (s_ref + length), origin + a * (s_ref + mass / w_cut)
 
 
 def end_aspect_for_axis(axis_3d: np.ndarray, camera_centre: np.ndarray | None = None,
@@ -767,23 +838,23 @@ class StereoDetector:
         self._axis_3d: np.ndarray | None = None
 
     def _one(self, image: np.ndarray, side: int, tip_params: TipParams) -> tuple[BeamDetection, TipDetection]:
-        small = coarse_view(image)
+        frame = CoarseFrame(image)
         if self._beam_hint[side] is not None:
-            beam = detect_beam(image, self._beam_hint[side], self.beam_params, small)
+            beam = detect_beam(image, self._beam_hint[side], self.beam_params, frame)
             if beam.reason in ("not_found", "low_contrast"):
                 # It may have moved out of the window: search the whole frame; a dim beam on a
                 # burn at the hint is reported only if nothing better turns up.
-                full = detect_beam(image, None, self.beam_params, small)
+                full = detect_beam(image, None, self.beam_params, frame)
                 beam = full if (full.valid or beam.reason == "not_found") else beam
         else:
-            beam = detect_beam(image, None, self.beam_params, small)
+            beam = detect_beam(image, None, self.beam_params, frame)
         # Keep the hint while the beam is dim (on a burn) or the frame is blinded by the pulse
         # that makes the burn, so the frames after it can say "low_contrast" too.
         if beam.valid or beam.reason == "low_contrast":
             self._beam_hint[side] = beam.uv_px
         elif beam.reason != "saturated":
             self._beam_hint[side] = None
-        tip = detect_tip(image, self._tip_hint[side], tip_params, small)
+        tip = detect_tip(image, self._tip_hint[side], tip_params, frame)
         if tip.reason != "saturated":
             self._tip_hint[side] = tip if tip.valid else None
         return beam, tip

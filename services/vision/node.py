@@ -13,6 +13,7 @@ import time
 from collections import deque
 from pathlib import Path
 
+import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -191,6 +192,9 @@ def main(argv: list[str]) -> int:
     p.add_argument("--calibration", default=os.environ.get("MICRON_CALIBRATION"),
                    help="load this calibration.json instead of waiting for a calibration run")
     args = p.parse_args(argv)
+    # ~1 ms of OpenCV work per image in many small calls: the thread pool's hand-offs cost more
+    # than they save (per pair 2.6 ms on one thread against 3.5 ms on two, on the 2-core machine)
+    cv2.setNumThreads(1)
     node = Node("vision")
     vision = VisionNode(node, args.calibration)
     return serve(node, lambda n: n.run(on_idle=vision.republish, idle_s=1.0))

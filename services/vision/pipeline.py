@@ -122,12 +122,13 @@ class FramePipeline:
         self.hints.clear()
 
     def _detect(self, image: np.ndarray, side: str):
-        small = detect.coarse_view(image)  # shared by both detectors
-        beam = detect.detect_beam(image, self.hints.get((side, "beam")), small=small)
-        tip = detect.detect_tip(image, self.hints.get((side, "tip")), small=small)
+        frame = detect.CoarseFrame(image)  # shared by both detectors
+        beam = detect.detect_beam(image, self.hints.get((side, "beam")), frame=frame)
+        tip = detect.detect_tip(image, self.hints.get((side, "tip")), frame=frame)
         self.hints[(side, "beam")] = _px(beam)
-        # a pixel hint, not the whole detection: refining from the last shaft axis lags a moving tool
-        self.hints[(side, "tip")] = _px(tip)
+        # the whole detection: the tip is refined straight from its last axis and end (the coarse
+        # search runs only when that fails)
+        self.hints[(side, "tip")] = tip if tip.valid else None
         return beam, tip
 
     def process(self, left: np.ndarray, right: np.ndarray) -> PairResult:
