@@ -182,3 +182,38 @@ def test_tip_px_with_aspect_matches_redetection():
     assert t09.end_aspect == 0.9
     assert np.allclose(tip_px_with_aspect(t09, 0.85), t085.uv_px, atol=0.02)
     assert np.hypot(*(t085.uv_px - [420.3, 310.6])) < 0.5
+
+
+@pytest.mark.parametrize("move_px", [(9.0, 0.0), (0.0, 9.0), (-6.0, 7.0)])
+def test_tip_tracked_from_last_detection_does_not_lag(move_px):
+    """Refined straight from the last frame's tip and axis, after the tool moved 9 px along or
+    across the shaft: the second pass re-centres the strip, so the tip is as accurate as a full
+    search (one pass left 2 px of lag on the simulator's sweeps)."""
+    d = np.array([1.0, 0.4]) / np.hypot(1.0, 0.4)   # the shaft runs out toward the right border
+    n = np.array([-d[1], d[0]])
+    tip0 = np.array([400.0, 300.0])
+    tip1 = tip0 - move_px[0] * d + move_px[1] * n      # along: toward the tip (out of the shaft)
+    t0 = detect_tip(render_scene(21, "paper", tip_px=tip0, tool_toward=d))
+    img1 = render_scene(22, "paper", tip_px=tip1, tool_toward=d)
+    tracked, full = detect_tip(img1, hint=t0), detect_tip(img1)
+    assert tracked.valid and full.valid
+    assert np.hypot(*(tracked.uv_px - tip1)) < 0.3
+    assert np.hypot(*(tracked.uv_px - full.uv_px)) < 0.15
+
+
+def test_coarse_frame_parts_match_the_whole_view():
+    """A window of the coarse view resized alone equals that window of the whole view, so a
+    tracked frame that never makes the whole view sees the same pixels."""
+    import cv2
+    from services.vision.detect import CoarseFrame
+    img = render_scene(23, "retina", beam_px=(300.2, 250.7), tip_px=(420.0, 330.0), tool_toward=(1, 0.3))
+    whole = cv2.resize(img, (200, 150), interpolation=cv2.INTER_LINEAR)
+    for box in ((0, 150, 0, 200), (10, 40, 57, 91), (140, 150, 190, 200)):
+        y0, y1, x0, x1 = box
+        assert np.array_equal(CoarseFrame(img).region(*box), whole[y0:y1, x0:x1])
+    f = CoarseFrame(img)
+    assert np.array_equal(f.small, whole) and np.array_equal(f.region(10, 40, 57, 91), whole[10:40, 57:91])
+    bright, saturated = f.stats(245, 0.5)
+    assert not saturated and 150 < bright < 256
+    flash = np.full_like(img, 250)
+    assert CoarseFrame(flash).stats(245, 0.5)[1]
