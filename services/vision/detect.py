@@ -454,17 +454,16 @@ class TipParams:
     # end_aspect_for_axis to compute it per frame from the probe's 3D axis.
     end_aspect: float = 0.9
     corridor_length_px: float = 120.0  # shaft length behind the tip used for axis and width
-    recentre_length_px: float = 50.0   # ... by a pass that only re-centres the strip for the next
     saturated_level: int = 245
     saturated_fraction: float = 0.5
     hint_radius_px: float = 60.0
     track_px: float = 25.0         # tracking from the previous tip is trusted up to this move
-    # A refinement pass after the first starts its strip this far past where a square end of the
-    # same area would end (the end cap's apex is ~2.4 px past it), so the cut lies ~5 px behind the
-    # tip: the mass beyond it sums fewer noisy slices than a cut further back (on hardware_sim
-    # sweeps, 0.100 px mean error against 0.111 with a 2 px lead, 0.136 with the strip at the tip),
-    # and stays behind the cap for starts a few px off. Independent of end_aspect, so that
-    # tip_px_with_aspect stays exact.
+    # Every pass after the first (and a tracked frame's first) starts its strip this far past where
+    # a square end of the same area would end (the end cap's apex is ~2.4 px past it), so the cut
+    # lies ~5 px behind the tip: the mass beyond it sums fewer noisy slices than a cut further back,
+    # and it stays behind the cap for starts a few px off. Mean tip error on a clamped
+    # hardware_sim sweep: 0.085 px (0.087 with a 4.5 px lead; 0.136 with the strip starting at the
+    # tip, the cut 19 px back). Independent of end_aspect, so tip_px_with_aspect stays exact.
     strip_lead_px: float = 6.5
 
 
@@ -514,8 +513,10 @@ def detect_tip(image_bgr: np.ndarray, hint=None, params: TipParams | None = None
     hint_px = None
     if isinstance(hint, TipDetection):
         if hint.valid and np.isfinite(hint.tool_level):
-            apex = hint.uv_px + hint.axis * (hint.end_aspect * hint.width_px / 2)
-            tracked = _refine_tip(image_bgr, apex, hint.axis, bright, hint.tool_level, P)
+            # the strip starts where a second pass would start for last frame's tip
+            square_end = hint.uv_px + hint.axis * (np.pi * hint.width_px * hint.end_aspect / 8)
+            tracked = _refine_tip(image_bgr, square_end + hint.axis * P.strip_lead_px, hint.axis, bright,
+                                  hint.tool_level, P)
             if (tracked.valid and np.hypot(tracked.u_px - hint.u_px, tracked.v_px - hint.v_px) < P.track_px
                     and abs(tracked.width_px / hint.width_px - 1.0) < 0.25):
                 return tracked
@@ -647,10 +648,8 @@ def _refine_tip(image_bgr, tip0, axis, bright, tool_level, P: TipParams, passes:
     origin = np.asarray(tip0, dtype=np.float64).copy()
     a = np.asarray(axis, dtype=np.float64)
     width = float(P.width_px)
-    for it in range(passes):
-        # passes before the last only re-centre the strip: a shorter one does (and costs less)
-        corridor_px = P.corridor_length_px if it == passes - 1 else P.recentre_length_px
-        found = _tip_pass(image_bgr, origin, a, width, bright, tool_level, P, corridor_px)
+    for _ in range(passes):
+        found = _tip_pass(image_bgr, origin, a, width, bright, tool_level, P)
         if found is None:
             return _no_tip("not_found")
         a, width, tip, square_end = found
@@ -660,7 +659,7 @@ def _refine_tip(image_bgr, tip0, axis, bright, tool_level, P: TipParams, passes:
     return TipDetection(True, float(tip[0]), float(tip[1]), "ok", a, width, tool_level, P.end_aspect)
 
 
-def _tip_pass(image_bgr, origin, a, width, bright, tool_level, P: TipParams, corridor_px: float):
+def _tip_pass(image_bgr, origin, a, width, bright, tool_level, P: TipParams):
     """One strip laid from `origin` back along -a: (axis, width at the tip, tip, square end), on
     the fitted centre line, or None when no shaft ends in the strip. The square end is where a
     flat-ended shaft of the same area would end (the tip plus pi w end_aspect / 8)."""
@@ -671,7 +670,7 @@ def _tip_pass(image_bgr, origin, a, width, bright, tool_level, P: TipParams, cor
                  else np.inf for i, lim in ((0, w_img), (1, h_img))]
     visible = float(min(steps))  # shaft length in view behind the start
     cut_back = float(np.clip(visible - 16.0, 0.75 * P.width_px, 0.8 * P.width_px))
-    L = int(min(corridor_px, max(visible - 2.0, cut_back + 8.0)))
+    L = int(min(P.corridor_length_px, max(visible - 2.0, cut_back + 8.0)))
     ahead = int(P.width_px + 8)
     half_t = int(P.width_px / 2 + 8)
     j_ref = int(round(L - cut_back))  # column j spans s0 + j +- 0.5; the cut is at a boundary
