@@ -380,9 +380,9 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
         c1, r1 = min(int(round(u)) + half + 1, w), min(int(round(v)) + half + 1, h)
         patch = image_bgr[r0:r1, c0:c1]
         red = _redness(patch)
-        hi = cv2.max(cv2.max(patch[..., 0], patch[..., 1]), patch[..., 2]).astype(np.float32)
-        lo = cv2.min(cv2.min(patch[..., 0], patch[..., 1]), patch[..., 2]).astype(np.float32)
-        occluder = (hi < P.occluder_fraction * bright) & ((hi - lo) <= P.occluder_max_chroma)
+        hi = cv2.max(cv2.max(patch[..., 0], patch[..., 1]), patch[..., 2])
+        lo = cv2.min(cv2.min(patch[..., 0], patch[..., 1]), patch[..., 2])
+        occluder = (hi < P.occluder_fraction * bright) & (cv2.subtract(hi, lo) <= P.occluder_max_chroma)
         gy, gx = _grid(r1 - r0, c1 - c0)
         uu, vv = gx + np.float32(c0), gy + np.float32(r0)
         rr = np.hypot(uu - u, vv - v)
@@ -611,8 +611,9 @@ def _coverage(strip: np.ndarray, shaft: np.ndarray, t: np.ndarray, half_width: f
     limb = shaft[limb_rows] > 0
     if np.count_nonzero(far_rows) * strip.shape[1] < 20 or np.count_nonzero(limb) < 10:
         return None
-    surface = _median(strip[far_rows].reshape(-1, 3)[::3])  # a third of the samples is plenty
-    tool = _median(strip[limb_rows][limb])
+    # (strip is uint8: only the samples used are made float)
+    surface = _median(strip[far_rows].reshape(-1, 3)[::3]).astype(np.float32)  # a third is plenty
+    tool = _median(strip[limb_rows][limb]).astype(np.float32)
     diff = surface - tool
     n2 = float(diff @ diff)
     if n2 < 100.0:  # tool and surface indistinguishable
@@ -675,13 +676,11 @@ def _tip_pass(image_bgr, origin, a, width, bright, tool_level, P: TipParams):
     half_t = int(P.width_px / 2 + 8)
     j_ref = int(round(L - cut_back))  # column j spans s0 + j +- 0.5; the cut is at a boundary
     t = np.arange(2 * half_t + 1, dtype=np.float32) - half_t   # each row's offset across the shaft
-    strip8, inside = _strip(image_bgr, origin, a, -float(L), L + ahead, half_t)
-    hi8 = cv2.max(cv2.max(strip8[..., 0], strip8[..., 1]), strip8[..., 2])
-    lo8 = cv2.min(cv2.min(strip8[..., 0], strip8[..., 1]), strip8[..., 2])
-    strip = strip8.astype(np.float32)
-    hi, lo = hi8.astype(np.float32), lo8.astype(np.float32)
+    strip, inside = _strip(image_bgr, origin, a, -float(L), L + ahead, half_t)
+    hi = cv2.max(cv2.max(strip[..., 0], strip[..., 1]), strip[..., 2])
+    lo = cv2.min(cv2.min(strip[..., 0], strip[..., 1]), strip[..., 2])
     dark = hi < 0.5 * (bright + tool_level)
-    dark &= (hi - lo) <= P.grey_max_chroma  # red vessels and the beam are not the tool
+    dark &= cv2.subtract(hi, lo) <= P.grey_max_chroma  # red vessels and the beam are not the tool
     dark &= inside
     # Keep only the dark component that holds the shaft (separate burns are other blobs).
     _, labels = cv2.connectedComponents(dark.astype(np.uint8), connectivity=8)
