@@ -37,13 +37,19 @@ def format_row(result: dict) -> str:
     return line
 
 
+IDLE_PHASES = ("idle", "done", "aborted")
+STATE_WAIT_S = 1.5   # the orchestrator publishes its state at least every 0.5 s
+
+
 class SessionRun:
-    """Send `start`, follow `session/state`, return the result once the session ends."""
+    """Send `start`, follow `session/state`, return the phase it ended in ("done", "aborted",
+    "timeout", or "busy" when the service set is running another session: nothing was started)."""
 
     def __init__(self, endpoint: str | None, quiet: bool = False):
         self.endpoint, self.quiet = endpoint, quiet
         self.state: m.SessionState | None = None
         self.last_line = ""
+        self.out_dir = ""    # ours, once start is sent: only our session's progress is printed
 
     def on_state(self, sample) -> None:
         try:
@@ -51,6 +57,8 @@ class SessionRun:
         except protocol.DecodeError:
             return
         self.state = st
+        if not self.out_dir or st.out_dir != self.out_dir:
+            return
         line = f"[{st.phase:<11}] burns {st.burnt}/{st.planned}"
         if st.running_mean_um >= 0:
             line += f"  running mean {st.running_mean_um:6.1f} um"
@@ -63,22 +71,33 @@ class SessionRun:
     def run(self, cmd: m.SessionCommand, timeout_s: float) -> str:
         with zconfig.open_client(self.endpoint) as s:
             sub = s.declare_subscriber(K.key("session/state"), self.on_state)
-            time.sleep(0.3)
-            s.put(K.key("session/cmd"), cmd.encode())
-            deadline = time.monotonic() + timeout_s
-            seen_running = False
             try:
+                # Another client's session running here: say so instead of following it (and, on
+                # a timeout, aborting it).
+                wait_until = time.monotonic() + STATE_WAIT_S
+                while self.state is None and time.monotonic() < wait_until:
+                    time.sleep(0.05)
+                if self.state is not None and self.state.phase not in IDLE_PHASES:
+                    return "busy"
+                self.out_dir = cmd.out_dir
+                s.put(K.key("session/cmd"), cmd.encode())
+                deadline = time.monotonic() + timeout_s
+                seen_running = False
                 while time.monotonic() < deadline:
                     st = self.state
                     if st is not None and st.out_dir == cmd.out_dir:
-                        if st.phase not in ("idle", "done", "aborted"):
+                        if st.phase not in IDLE_PHASES:
                             seen_running = True
                         if seen_running and st.phase in ("done", "aborted"):
                             return st.phase
+                    elif (st is not None and not seen_running and st.phase not in IDLE_PHASES
+                          and st.detail.startswith("start refused")):
+                        return "busy"   # another client's start got there first
                     time.sleep(0.05)
-                s.put(K.key("session/cmd"), m.SessionCommand(
-                    command="abort", scenario="", threshold_um=0.0, rate_hz=0.0, seed=0, pattern="",
-                    out_dir=cmd.out_dir, request_id=cmd.request_id, until="").encode())
+                if seen_running:   # only our own session is aborted
+                    s.put(K.key("session/cmd"), m.SessionCommand(
+                        command="abort", scenario="", threshold_um=0.0, rate_hz=0.0, seed=0, pattern="",
+                        out_dir=cmd.out_dir, request_id=cmd.request_id, until="").encode())
                 return "timeout"
             finally:
                 sub.undeclare()
@@ -122,13 +141,19 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
                                pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
                                out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
         t0 = time.monotonic()
-        phase = SessionRun(endpoint, quiet=args.quiet).run(cmd, args.timeout)
+        run = SessionRun(endpoint, quiet=args.quiet)
+        phase = run.run(cmd, args.timeout)
         wall = time.monotonic() - t0
     finally:
         if watch is not None and hasattr(watch, "session"):
             watch.__exit__(None, None, None)
         if launcher is not None:
             launcher.stop()
+    if phase == "busy":
+        st = run.state
+        print(f"session: the service set at {endpoint} is running another session (phase {st.phase}, "
+              f"{st.out_dir}); nothing was started: wait for it to end, or abort it", file=sys.stderr)
+        return 2, None
     result_path = out / "result.json"
     result = json.loads(result_path.read_text()) if result_path.exists() else None
     if result is not None:

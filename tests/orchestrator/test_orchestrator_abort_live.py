@@ -70,14 +70,14 @@ def rig(tmp_path_factory):
         beats = wait_for_services(SERVICES, ep, timeout_s=60)
         assert set(SERVICES) <= set(beats), f"silent: {set(SERVICES) - set(beats)}"
         with zconfig.open_client(ep) as s:
-            yield s, Watch(s), base
+            yield s, Watch(s), base, ep
     finally:
         launcher.stop()
 
 
 @pytest.mark.parametrize("phase", ["calibrate", "reconstruct", "treat", "paused"])
 def test_abort_from_phase_disables_the_laser_first(rig, phase):
-    session, watch, base = rig
+    session, watch, base, _ = rig
     out = str(base / f"run-{phase}")
     pattern = short_pattern(base / "targets.json")
     cmd = lambda c, **kw: session.put(K.key("session/cmd"), m.SessionCommand(
@@ -107,3 +107,29 @@ def test_abort_from_phase_disables_the_laser_first(rig, phase):
     assert not any(d.laser_armed for d in statuses[first:]), statuses
     result = json.loads((base / f"run-{phase}" / "result.json").read_text())
     assert "aborted" in result and result["status"] != 0, result
+
+
+def test_a_second_client_is_told_the_rig_is_busy_and_aborts_nothing(rig):
+    """`micron session` against a service set already running a session: it says so at once and
+    starts nothing; its timeout must not abort the other session (it used to follow the other
+    session's progress and, on its own timeout, send an abort that hit it)."""
+    from orchestrator.session_cli import SessionRun
+    session, watch, base, ep = rig
+    out = str(base / "run-first")
+    pattern = short_pattern(base / "targets.json")
+    start = lambda o: m.SessionCommand(command="start", scenario="clamped", threshold_um=100.0, rate_hz=1.0,
+                                       seed=6, pattern=str(pattern), out_dir=o, request_id=7, until="")
+    session.put(K.key("session/cmd"), start(out).encode())
+    assert watch.wait(lambda: watch.phase(out) == "calibrate", 120), watch.phase(out)
+    t0 = time.monotonic()
+    second = SessionRun(ep, quiet=True)
+    assert second.run(start(str(base / "run-second")), timeout_s=2.0) == "busy"
+    assert time.monotonic() - t0 < 5.0
+    assert second.state.out_dir == out
+    time.sleep(1.0)
+    assert watch.phase(out) == "calibrate"          # still running: nothing aborted it
+    assert watch.phase(str(base / "run-second")) is None
+    session.put(K.key("session/cmd"), m.SessionCommand(
+        command="abort", scenario="", threshold_um=0.0, rate_hz=0.0, seed=0, pattern="", out_dir=out,
+        request_id=8, until="").encode())
+    assert watch.wait(lambda: watch.phase(out) == "aborted", 30), watch.phase(out)
