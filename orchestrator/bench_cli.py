@@ -66,8 +66,8 @@ def run_table(args: argparse.Namespace) -> int:
     table["wall_s"] = time.monotonic() - t0
     (out / "table1.json").write_text(json.dumps(table, indent=2))
     text = (f"# Table I, reproduced ({args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
-            "Errors from the true burn centres:\n\n" + md + "\n\nErrors from the post-operative image analysis "
-            "(ellipse fit and k-means, as the paper scored):\n\n" + md_img + "\n")
+            "## Errors from the true burn centres\n\n" + md + "\n\n## Errors from the post-operative image analysis "
+            "(ellipse fit and k-means, as the paper scored)\n\n" + md_img + "\n")
     if failed:
         text += "\nFailed runs:\n" + "\n".join(f"- {f}" for f in failed) + "\n"
     (out / "table1.md").write_text(text)

@@ -388,8 +388,7 @@ def table1(results: Iterable[Mapping[str, Any]], source: str = "summary") -> tup
         return f"{ours} ({paper})"
 
     lines = [
-        f"Errors from {'the true burns' if source == 'summary' else 'the post-operative image'}: "
-        "ours as mean ± spread over trials, (paper).",
+        "Each cell: ours as mean ± spread over the trials, the paper's figure in brackets.",
         "",
         "| setting | trials | burnt/planned | avg µm | std µm | max µm | time s |",
         "|---|---|---|---|---|---|---|",
