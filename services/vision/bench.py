@@ -5,8 +5,10 @@
 Frames come from hardware_sim (a smooth sweep, one frame period apart: the tip moves a little
 between frames, so the detector tracks from its previous detections as it would live); --synthetic uses the vision tests'
 own renderer instead. Frames are rendered first, then processed in order several times; prints the
-median and 90th percentile per pair of wall time and of this process's CPU time. The target is a
-median of 3 ms or less on the 2-core machine.
+median and 90th percentile per pair of wall time and of this process's CPU time (the target is a
+median of 3 ms or less on the 2-core machine) and, on hardware_sim frames, how far the beam and the
+tip found are from the simulator's truth (mean Euclidean px; the tip with each camera's end-cap
+aspect, as the calibration uses it), so a faster detector is seen to be no worse.
 
 --detector pipeline (the default) times what the vision service runs, FramePipeline; --detector
 tracking times StereoDetector (the same detectors, plus the end cap's aspect from the probe's 3D
@@ -20,7 +22,9 @@ import time
 import cv2
 import numpy as np
 
+from services.vision import detect
 from services.vision.detect import StereoDetector
+from services.vision.geometry import camera_centre_mm, project
 from services.vision.pipeline import FramePipeline
 
 
@@ -35,9 +39,29 @@ def _sim_frames(n: int, scenario: str, seed: int):
     from services.vision.simdata import scan
     world = World.from_scenario(scenario, seed=seed)
     # One frame period apart: the tip moves between frames as it would while scanning.
-    frames = [(s.left, s.right) for s in scan(n, seed=seed, world=world, settle_ticks=34, path="sweep")]
+    frames, truths = [], []
+    for s in scan(n, seed=seed, world=world, settle_ticks=34, path="sweep"):
+        frames.append((s.left, s.right))
+        t = s.truth
+        axis = t.platform_R @ (t.tip_offset_mm / np.linalg.norm(t.tip_offset_mm))
+        truths.append((t.tip_mm, axis, t.beam_hit_mm))
     truth = world.truth()  # the true cameras stand in for a calibration
-    return frames, truth.M_left, truth.M_right
+    return frames, truth.M_left, truth.M_right, truths
+
+
+def _errors_px(out, truth, M_l, M_r) -> tuple[list[float], list[float]]:
+    """Beam and tip errors (px) of one pair's detections against the true projections."""
+    tip_mm, axis, hit_mm = truth
+    beams = (out.beam_left_px, out.beam_right_px) if hasattr(out, "beam_left_px") else \
+        tuple(b.uv_px if b.valid else None for b in (out.beam_left, out.beam_right))
+    beam_err, tip_err = [], []
+    for M, beam, tip in ((M_l, beams[0], out.tip_left), (M_r, beams[1], out.tip_right)):
+        if beam is not None and hit_mm is not None:
+            beam_err.append(float(np.hypot(*(np.asarray(beam) - project(M, hit_mm[None])[0]))))
+        if tip is not None and tip.valid:
+            aspect = detect.end_aspect_for_axis(axis, camera_centre_mm(M), tip_mm)
+            tip_err.append(float(np.hypot(*(detect.tip_px_with_aspect(tip, aspect) - project(M, tip_mm[None])[0]))))
+    return beam_err, tip_err
 
 
 def _synthetic_frames(n: int, seed: int):
@@ -57,19 +81,30 @@ def _synthetic_frames(n: int, seed: int):
 
 def run(pairs: int = 60, scenario: str = "clamped", seed: int = 1, synthetic: bool = False,
         repeats: int = 3, detector: str = "pipeline") -> dict:
-    frames, M_l, M_r = _synthetic_frames(pairs, seed) if synthetic else _sim_frames(pairs, scenario, seed)
+    if synthetic:
+        (frames, M_l, M_r), truths = _synthetic_frames(pairs, seed), None
+    else:
+        frames, M_l, M_r, truths = _sim_frames(pairs, scenario, seed)
     wall, cpu = [], []
     valid = 0
-    for _ in range(repeats):
+    beam_err, tip_err = [], []
+    for rep in range(repeats):
         # fresh: the first pair searches whole frames
         det = _pipeline(M_l, M_r) if detector == "pipeline" else StereoDetector(M_l, M_r)
-        for left, right in frames:
+        for i, (left, right) in enumerate(frames):
             t0, c0 = time.perf_counter(), time.process_time()
             out = det.process(left, right)
             wall.append(time.perf_counter() - t0)
             cpu.append(time.process_time() - c0)
             valid += out.beam_valid and out.tip_valid
-    return {"pairs": len(wall), "valid_pairs": valid,
+            if rep == 0 and truths is not None:   # the repeats give the same detections
+                b, t = _errors_px(out, truths[i], M_l, M_r)
+                beam_err += b
+                tip_err += t
+    accuracy = {} if truths is None else {
+        "beam_error_px": float(np.mean(beam_err)), "beam_found": len(beam_err),
+        "tip_error_px": float(np.mean(tip_err)), "tip_found": len(tip_err), "images": 2 * len(frames)}
+    return {"pairs": len(wall), "valid_pairs": valid, **accuracy,
             "wall_median_ms": 1e3 * float(np.median(wall)), "wall_p90_ms": 1e3 * float(np.percentile(wall, 90)),
             "cpu_median_ms": 1e3 * float(np.median(cpu)), "cpu_p90_ms": 1e3 * float(np.percentile(cpu, 90)),
             "opencv_threads": cv2.getNumThreads()}
@@ -92,6 +127,9 @@ def main(argv: list[str] | None = None) -> None:
           f"OpenCV threads {r['opencv_threads']}")
     print(f"per pair: median {r['wall_median_ms']:.2f} ms wall (p90 {r['wall_p90_ms']:.2f}), "
           f"median {r['cpu_median_ms']:.2f} ms CPU (p90 {r['cpu_p90_ms']:.2f})")
+    if "tip_error_px" in r:
+        print(f"vs truth: beam {r['beam_error_px']:.3f} px mean ({r['beam_found']}/{r['images']} images), "
+              f"tip {r['tip_error_px']:.3f} px mean ({r['tip_found']}/{r['images']} images)")
 
 
 if __name__ == "__main__":
