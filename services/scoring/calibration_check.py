@@ -102,9 +102,11 @@ def tip_detector_error_px(tip_px: dict | None, watch) -> dict | None:
     (mean Euclidean px over both images), plus the per-axis spread."""
     if not tip_px:
         return None
+    with watch.lock:
+        truth = dict(watch.truth)
     errs = []
     for stamp, xl, xr in zip(tip_px["stamp_ns"], tip_px["left"], tip_px["right"]):
-        t = watch.truth.get(stamp)
+        t = truth.get(stamp)
         if t is None:
             continue
         errs.append(np.concatenate([np.asarray(xl) - project(t.M_left, t.tip_mm[None])[0],

@@ -106,8 +106,9 @@ class FramePipeline:
         self.M_left: np.ndarray | None = None
         self.M_right: np.ndarray | None = None
         self.tip_offset_mm: np.ndarray | None = None
-        # the last valid detections, as search hints for the next frame (a region of interest)
-        self.hints: dict[tuple[str, str], np.ndarray | None] = {}
+        # the last valid detections, as search hints for the next frame: the beam's pixel (a region
+        # of interest), the tip's whole TipDetection (refined straight from its axis and end)
+        self.hints: dict[tuple[str, str], np.ndarray | detect.TipDetection | None] = {}
 
     @property
     def calibrated(self) -> bool:
