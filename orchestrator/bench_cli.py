@@ -89,3 +89,5 @@ def register(sub) -> None:
     t.add_argument("--resume", action="store_true",
                    help="keep the runs under --out that completed before (an interrupted table goes on)")
     t.set_defaults(func=run_table, out="runs/table1")
+    from orchestrator import bench_verbs
+    bench_verbs.register(verbs)

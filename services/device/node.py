@@ -38,6 +38,8 @@ class DeviceNode:
         self.answered_ns = -1
         self.ticks = 0
         self.lockstep_timeouts = 0
+        self.lockstep_waits = 0           # round trips waited for, and the wall time they took
+        self.lockstep_wait_ns = 0
         self.reset_pending = False
         self.answer_commands = 0
         self.config = {"scenario": scenario, "seed": seed}
@@ -116,6 +118,7 @@ class DeviceNode:
 
     def publish_status(self) -> None:
         self.node.stats.update(ticks=self.ticks, lockstep_timeouts=self.lockstep_timeouts,
+                               lockstep_waits=self.lockstep_waits, lockstep_wait_s=self.lockstep_wait_ns / 1e9,
                                participants=sorted(self.participants))
         self.node.publish("device/status", self.driver.status(self.clock))
 
@@ -157,6 +160,14 @@ class DeviceNode:
     def wait_answer(self, stamp_ns: int) -> None:
         """Wait while the controller lives: its liveliness token going away (a crash) ends the wait."""
         self.reset_pending = False
+        t0_ns = time.monotonic_ns()
+        try:
+            self._wait_answer(stamp_ns)
+        finally:
+            self.lockstep_waits += 1
+            self.lockstep_wait_ns += time.monotonic_ns() - t0_ns
+
+    def _wait_answer(self, stamp_ns: int) -> None:
         t0 = last = time.monotonic()
         def answered() -> bool:
             return self.answered_ns >= stamp_ns and self.cmds.received.get(stamp_ns, 0) >= self.answer_commands

@@ -1,0 +1,8 @@
+"""`micron bench` verbs beyond table1: profile, latency, sweep (each in its own module)."""
+from __future__ import annotations
+
+
+def register(verbs) -> None:
+    from orchestrator import profile_cli
+    for mod in (profile_cli,):
+        mod.register(verbs)
