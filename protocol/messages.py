@@ -57,7 +57,8 @@ class CameraFrame(Message):
     camera: str = F("str", choices=("left", "right"))
     width_px: int = F("int", unit="px")
     height_px: int = F("int", unit="px")
-    encoding: str = F("str", choices=("bgr8", "jpeg"), doc="bgr8: raw rows of B,G,R bytes; jpeg: a JPEG file")
+    encoding: str = F("str", choices=("bgr8", "jpeg", "png", "webp"),
+                      doc="bgr8: raw rows of B,G,R bytes; jpeg: a JPEG file; png, webp: a lossless PNG or WebP file")
     data: bytes = F("bytes", doc="the pixels")
 
     def image(self) -> np.ndarray:

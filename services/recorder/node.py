@@ -8,7 +8,7 @@ The subscription is raw (`<ns>/**`): samples are not decoded, only queued with t
 open and close session files. Keys the filter refuses are dropped on the zenoh thread, before the
 queue. Environment (for `micron up` / compose): MICRON_RECORD_OUT, MICRON_RECORD_KEYS and
 MICRON_RECORD_EXCLUDE (comma-separated key expressions), MICRON_RECORD_SKIP_LIVENESS=1,
-MICRON_RECORD_COMPRESSION.
+MICRON_RECORD_COMPRESSION, MICRON_RECORD_FRAMES (webp, png or raw: how camera frames are stored).
 """
 from __future__ import annotations
 
@@ -21,6 +21,7 @@ import time
 import zenoh
 
 from services.node import Node, serve
+from services.recorder.frames import DEFAULT_FORMAT, FORMATS
 from services.recorder.mcap_writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE
 from services.recorder.service import Recorder
 
@@ -54,6 +55,8 @@ def parse(argv: list[str]) -> argparse.Namespace:
                    help="do not record */heartbeat and */status")
     p.add_argument("--compression", choices=sorted(COMPRESSIONS),
                    default=os.environ.get("MICRON_RECORD_COMPRESSION", "zstd"))
+    p.add_argument("--frames", choices=FORMATS, default=os.environ.get("MICRON_RECORD_FRAMES", DEFAULT_FORMAT),
+                   help="camera frames stored as lossless WebP (default), PNG, or raw bgr8 as received")
     p.add_argument("--chunk-size", type=int, default=DEFAULT_CHUNK_SIZE, help="bytes per chunk (uncompressed)")
     p.add_argument("--flush-interval", type=float, default=1.0,
                    help="close a chunk older than this many seconds (bounds what a crash loses)")
@@ -69,7 +72,8 @@ def main(argv: list[str]) -> int:
     node = Node("recorder")
     core = Recorder(node.ns, out=args.out, include=args.keys, exclude=args.exclude,
                     skip_liveness=args.skip_liveness, chunk_size=args.chunk_size, compression=args.compression,
-                    flush_interval_s=args.flush_interval, default_dir=args.default_dir, on_reject=node.reject)
+                    flush_interval_s=args.flush_interval, default_dir=args.default_dir, on_reject=node.reject,
+                    frames=args.frames)
     refused = [0]
     lock = threading.Lock()
     last_stats = [0.0]

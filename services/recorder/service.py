@@ -18,6 +18,7 @@ from typing import Any, Callable, Iterable
 
 import protocol
 from protocol import messages as m
+from services.recorder import frames as fr
 from services.recorder.keyexpr import KeyFilter
 from services.recorder.mcap_writer import DEFAULT_CHUNK_SIZE, SessionRecorder
 
@@ -45,7 +46,8 @@ class Recorder:
                  exclude: Iterable[str] | None = None, skip_liveness: bool = False,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  flush_interval_s: float | None = 1.0, default_dir: str | Path = "runs",
-                 on_reject: Callable[[str, Exception], None] | None = None):
+                 on_reject: Callable[[str, Exception], None] | None = None, frames: str = fr.DEFAULT_FORMAT,
+                 encoder_workers: int = 2):
         self.ns = ns.strip("/")
         self.state_key = f"{self.ns}/{STATE_KEY}"
         self.out = Path(out) if out else None
@@ -55,6 +57,11 @@ class Recorder:
         self.default_dir = Path(default_dir)
         self.on_reject = on_reject or (lambda key, exc: log.warning("%s", exc))
         self.rec: SessionRecorder | None = None
+        if frames not in fr.FORMATS:
+            raise ValueError(f"frames {frames!r}: one of {', '.join(fr.FORMATS)}")
+        self.frame_keys = {f"{self.ns}/{k}" for k in fr.CAMERA_KEYS}
+        # frames (and whatever arrives behind them) reach the file through the encoder, in order
+        self.encoder = None if frames == "raw" else fr.OrderedEncoder(frames, self._write, workers=encoder_workers)
         self.session_dir: Path | None = None
         self.phase = ""
         self._open_session: tuple[str, int] = ("", 0)   # scenario and seed of the session being opened
@@ -76,9 +83,15 @@ class Recorder:
         self.files.append(str(path))
         log.info("recorder: recording into %s", path)
 
+    def _write(self, key: str, payload: bytes, recv_ns: int) -> None:
+        if self.rec is not None:
+            self.rec.write(key, payload, recv_ns)
+
     def _close(self) -> None:
         if self.rec is None:
             return
+        if self.encoder is not None:
+            self.encoder.drain()
         rec, self.rec, self.session_dir = self.rec, None, None
         rec.close()
         log.info("recorder: closed %s (%d messages, %.1f MB of payload, %.1f MB on disk)", rec.path,
@@ -135,6 +148,10 @@ class Recorder:
             self.skipped += 1
         elif self.rec is None:
             self.idle += 1
+        elif self.encoder is not None:
+            self.encoder.submit(key, payload, recv_ns, key in self.frame_keys)
+            self.messages += 1
+            self.bytes += len(payload)
         else:
             self.rec.write(key, payload, recv_ns)
             self.messages += 1
@@ -144,15 +161,22 @@ class Recorder:
 
     def tick(self) -> None:
         """Close a chunk left open too long by a quiet stream (call when idle)."""
+        if self.encoder is not None:
+            self.encoder.flush_ready()
         if self.rec is not None:
             self.rec.tick(time.time_ns())
 
     def close(self) -> None:
         self._close()
+        if self.encoder is not None:
+            self.encoder.close()
 
     def stats(self) -> dict[str, Any]:
         rec = self.rec
         return {"messages": self.messages, "bytes": self.bytes, "file": str(rec.path) if rec else "",
                 "file_messages": rec.stats.messages if rec else 0, "file_bytes": rec.size_bytes if rec else 0,
                 "files": len(self.files), "idle": self.idle, "skipped": self.skipped, "phase": self.phase,
-                "error": self.error}
+                "error": self.error, **({} if self.encoder is None else {
+                    "frames_encoded": self.encoder.stats.encoded, "frames_stored_raw": self.encoder.stats.stored_raw,
+                    "frame_bytes_in": self.encoder.stats.bytes_in, "frame_bytes_out": self.encoder.stats.bytes_out,
+                    "frame_encode_cpu_s": round(self.encoder.stats.cpu_s, 3)})}

@@ -263,3 +263,29 @@ def test_a_file_that_is_not_a_recording_exits_2(recording, tmp_path, capsys):
         assert cli.main(["reprocess", str(path)]) == 2
         err = capsys.readouterr().err
         assert says in err and "Traceback" not in err, err
+
+
+@pytest.mark.parametrize("fmt", ["webp", "png"])
+def test_reprocess_on_compressed_frames_equals_raw(recording, tmp_path, fmt):
+    """The recorder's lossless frames (its default) give the reprocess the same outputs as raw ones."""
+    from services.recorder.service import Recorder
+    out = tmp_path / f"{fmt}.mcap"
+    rec = Recorder(NS, out=out, frames=fmt)
+    raw = list(reading.messages(recording))
+    for r in raw:
+        rec.on_sample(r.topic, r.data, r.log_time_ns)
+    rec.close()
+    st = rec.stats()
+    assert st["frames_encoded"] == 2 * (CAL_FRAMES + TREAT_FRAMES) and st["frames_stored_raw"] == 0
+    assert st["frame_bytes_out"] < 0.5 * st["frame_bytes_in"]
+    got = list(reading.messages(out))
+    assert [r.topic for r in got] == [r.topic for r in raw]       # order kept around the encoder
+    for a, b in zip(raw, got):
+        if a.topic.endswith(("camera/left", "camera/right")):
+            fa, fb = protocol.decode(a.data, m.CameraFrame), protocol.decode(b.data, m.CameraFrame)
+            assert fb.encoding == fmt and np.array_equal(fa.image(), fb.image())
+        else:
+            assert a.data == b.data
+    want, have = rp.reprocess(recording), rp.reprocess(out)
+    assert have.passed and dataclasses.asdict(have.vision) == dataclasses.asdict(want.vision)
+    assert dataclasses.asdict(have.tracker) == dataclasses.asdict(want.tracker)

@@ -1,0 +1,137 @@
+"""Camera frames stored losslessly compressed: raw bgr8 frames re-encoded as WebP (lossless) or PNG.
+
+The recorder does it, not the device: encoding at the device would put ~30 ms per frame on the
+lockstep's critical path and make vision, the tracker and the monitors decode every frame; here only
+the recording pays, on worker threads (the encoders release the GIL). Measured on rendered 800x600
+frames (docs/performance.md): raw + zstd level 1 is 0.48 of the raw size; PNG level 1 0.43 at
+~30 ms per frame; WebP lossless (effort 0) 0.30 at ~30 ms; WebP effort 2 0.24 at ~150 ms.
+
+A frame is decoded into its CameraFrame, its pixels encoded, and the message encoded again with
+`encoding` set to the format: `CameraFrame.image()` returns the same pixels, bit for bit, so readers
+(reprocess, replay, export) do not care. Both formats are ones Foxglove's CompressedImage reads.
+Order is kept: a message waits behind the frames received before it. When the encoders fall behind by
+more than `max_backlog` frames, a frame is stored raw rather than queued further (counted, not lost).
+"""
+from __future__ import annotations
+
+import dataclasses
+import io
+import time
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from typing import Callable, Iterator
+
+import cv2
+import numpy as np
+
+import protocol
+from protocol import messages as m
+
+FORMATS = ("webp", "png", "raw")
+DEFAULT_FORMAT = "webp"
+CAMERA_KEYS = ("device/camera/left", "device/camera/right")
+PNG_LEVEL = 1        # zlib level: 3 gains 7 % in size for twice the time
+WEBP_METHOD = 0      # libwebp effort: 1 gains 10 % for 3x the time
+
+
+def encode_image(img: np.ndarray, fmt: str) -> bytes:
+    """Lossless bytes of a bgr8 image in `fmt` ('png' or 'webp')."""
+    img = np.ascontiguousarray(img)
+    if fmt == "png":
+        ok, buf = cv2.imencode(".png", img, [cv2.IMWRITE_PNG_COMPRESSION, PNG_LEVEL])
+        if not ok:
+            raise ValueError("PNG encoding failed")
+        return buf.tobytes()
+    if fmt == "webp":
+        from PIL import Image   # Pillow's libwebp exposes the effort (OpenCV's has only its slowest)
+        out = io.BytesIO()
+        Image.fromarray(img[:, :, ::-1]).save(out, "WEBP", lossless=True, method=WEBP_METHOD, quality=0, exact=True)
+        return out.getvalue()
+    raise ValueError(f"frame format {fmt!r}: one of png, webp")
+
+
+def encode_frame(payload: bytes, fmt: str, key: str = "device/camera") -> bytes | None:
+    """The CameraFrame message in `payload` with its pixels in `fmt`; None when it is not raw bgr8
+    (already compressed, or not a frame: stored as it came)."""
+    try:
+        frame = protocol.decode(payload, m.CameraFrame, key)
+    except protocol.DecodeError:
+        return None
+    if frame.encoding != "bgr8":
+        return None
+    data = encode_image(frame.image(), fmt)
+    return dataclasses.replace(frame, encoding=fmt, data=data).encode()
+
+
+@dataclasses.dataclass
+class FrameStats:
+    encoded: int = 0
+    stored_raw: int = 0        # the encoders were too far behind
+    bytes_in: int = 0
+    bytes_out: int = 0
+    cpu_s: float = 0.0         # encoder threads' CPU
+
+
+class OrderedEncoder:
+    """Frames encoded on worker threads, every message handed on in the order it was received."""
+
+    def __init__(self, fmt: str, write: Callable[[str, bytes, int], None], workers: int = 2, max_backlog: int = 64):
+        if fmt not in FORMATS or fmt == "raw":
+            raise ValueError(f"frame format {fmt!r}: one of png, webp")
+        self.fmt, self.write, self.max_backlog = fmt, write, max_backlog
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="frame-encoder")
+        self.queue: deque[tuple[str, Future | bytes, int, bytes]] = deque()
+        self.pending_frames = 0
+        self.stats = FrameStats()
+
+    def _encode(self, key: str, payload: bytes) -> bytes | None:
+        t = time.thread_time()
+        try:
+            return encode_frame(payload, self.fmt, key)
+        finally:
+            self.stats.cpu_s += time.thread_time() - t   # += on a float from two threads: a statistic only
+
+    def submit(self, key: str, payload: bytes, recv_ns: int, frame: bool) -> None:
+        if frame and self.pending_frames < self.max_backlog:
+            self.queue.append((key, self.pool.submit(self._encode, key, payload), recv_ns, payload))
+            self.pending_frames += 1
+        else:
+            if frame:
+                self.stats.stored_raw += 1
+            self.queue.append((key, payload, recv_ns, payload))
+        self.flush_ready()
+
+    def _items(self, wait: bool) -> Iterator[tuple[str, bytes, int]]:
+        while self.queue:
+            key, item, recv_ns, raw = self.queue[0]
+            if isinstance(item, Future):
+                if not wait and not item.done():
+                    return
+                try:
+                    out = item.result()
+                except Exception:   # an encoder failure keeps the frame as it came
+                    out = None
+                self.pending_frames -= 1
+                if out is None:
+                    self.stats.stored_raw += 1
+                    out = raw
+                else:
+                    self.stats.encoded += 1
+                    self.stats.bytes_in += len(raw)
+                    self.stats.bytes_out += len(out)
+                item = out
+            self.queue.popleft()
+            yield key, item, recv_ns
+
+    def flush_ready(self) -> None:
+        for key, payload, recv_ns in self._items(wait=False):
+            self.write(key, payload, recv_ns)
+
+    def drain(self) -> None:
+        """Everything queued, written (waits for the encoders)."""
+        for key, payload, recv_ns in self._items(wait=True):
+            self.write(key, payload, recv_ns)
+
+    def close(self) -> None:
+        self.drain()
+        self.pool.shutdown(wait=True)
