@@ -3,6 +3,6 @@ from __future__ import annotations
 
 
 def register(verbs) -> None:
-    from orchestrator import profile_cli
-    for mod in (profile_cli,):
+    from orchestrator import latency, profile_cli, sweep
+    for mod in (profile_cli, latency, sweep):
         mod.register(verbs)

@@ -99,7 +99,7 @@ def _service_env(args: argparse.Namespace) -> dict[str, str]:
 
 
 # ---------------------------------------------------------------- parser
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(extra: bool = True) -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="micron", description=__doc__)
     p.add_argument("-v", "--verbose", action="store_true")
     sub = p.add_subparsers(dest="verb", required=True)
@@ -130,8 +130,8 @@ def build_parser() -> argparse.ArgumentParser:
     st.add_argument("--seconds", type=float, default=1.5)
     st.set_defaults(func=cmd_status)
 
-    for extra in _extra_verbs():
-        extra(sub)
+    for register in (_extra_verbs() if extra else ()):
+        register(sub)
     return p
 
 
@@ -141,8 +141,15 @@ def _extra_verbs():
     return verbs.REGISTER
 
 
+# Verbs that need none of the others: every service process starts through `micron service`, and
+# importing every verb (the simulator, SciPy's signal and stats) cost each of them ~1 CPU s at start.
+LEAN_VERBS = ("service", "router")
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    lean = bool(argv) and argv[0] in LEAN_VERBS
+    args = build_parser(extra=not lean).parse_args(argv)
     _logging(args.verbose)
     return args.func(args) or 0
 

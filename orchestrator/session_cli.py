@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from datetime import datetime
@@ -126,7 +127,8 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
                                  "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed)})
         launcher.start()
         names = launcher.names()
-        beats = wait_for_services(names, endpoint, timeout_s=60)
+        # a machine loaded by other rigs (a sweep's, say) may take longer than a minute to import them all
+        beats = wait_for_services(names, endpoint, timeout_s=float(os.environ.get("MICRON_STARTUP_TIMEOUT_S", "60")))
         missing = [n for n in names if n not in beats]
         if missing:
             launcher.stop()
