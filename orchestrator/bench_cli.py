@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -31,6 +32,28 @@ def _completed(run_dir: Path) -> dict | None:
     return result
 
 
+def _on_dask(args: argparse.Namespace, settings, out: Path) -> tuple[list, list]:
+    """The table's sessions as a sweep's tasks (the same runs, seeds and folders), on Dask workers."""
+    from orchestrator import sweep
+    env = {k: os.environ[k] for k in ("MICRON_SESSION_CONFIG",) if k in os.environ}
+    tasks = [sweep.Task(scenario, float(threshold), float(rate), "default", args.seed0 + trial, env=env,
+                        out=str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{args.seed0 + trial}"),
+                        timeout_s=args.timeout)
+             for scenario, threshold, rate in settings for trial in range(args.trials)]
+    records = sweep.execute(tasks, args.workers or 1, args.scheduler, args.resume)
+    results, failed = [], []
+    for t in tasks:
+        rec = records.get(t.run_id, {"status": "failed", "why": "no record"})
+        if rec["status"] == "done":
+            result = rec["result"]
+            result["setting"] = report.setting_of(result)
+            results.append(result)
+        else:
+            failed.append({"scenario": t.scenario, "threshold_um": t.threshold_um, "rate_hz": t.rate_hz,
+                           "seed": t.seed, "why": rec.get("why", "")})
+    return results, failed
+
+
 def run_table(args: argparse.Namespace) -> int:
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
@@ -40,6 +63,9 @@ def run_table(args: argparse.Namespace) -> int:
             {"scenario": s[0], "threshold_um": s[1], "rate_hz": s[2]}) in args.only)
     results, failed = [], []
     t0 = time.monotonic()
+    if args.workers or args.scheduler:
+        results, failed = _on_dask(args, settings, out)
+        settings = ()
     for scenario, threshold, rate in settings:
         for trial in range(args.trials):
             seed = args.seed0 + trial
@@ -88,6 +114,9 @@ def register(sub) -> None:
     t.add_argument("--only", nargs="*", default=None, help="setting keys, e.g. clamped_50um handheld_auto_100um")
     t.add_argument("--resume", action="store_true",
                    help="keep the runs under --out that completed before (an interrupted table goes on)")
+    t.add_argument("--workers", type=int, default=0,
+                   help="run the sessions on this many local Dask workers (micron bench sweep's path)")
+    t.add_argument("--scheduler", default=None, help="run the sessions on this Dask cluster (tcp://host:8786)")
     t.set_defaults(func=run_table, out="runs/table1")
     from orchestrator import bench_verbs
     bench_verbs.register(verbs)

@@ -222,12 +222,55 @@ def plot(rows: list[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def _client(args: argparse.Namespace):
+def _client(workers: int, scheduler: str | None):
     from dask.distributed import Client, LocalCluster
-    if args.scheduler:
-        return Client(args.scheduler, timeout="30s"), None
-    cluster = LocalCluster(n_workers=args.workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    if scheduler:
+        return Client(scheduler, timeout="30s"), None
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster), cluster
+
+
+def execute(tasks: list[Task], workers: int = 2, scheduler: str | None = None, resume: bool = False) -> dict[str, dict]:
+    """Run the tasks on Dask (a LocalCluster of `workers`, or the cluster at `scheduler`); every run's
+    record is written beside its files as it arrives. Returns run_id -> record, in no set order."""
+    records: dict[str, dict] = {}
+    todo = []
+    for t in tasks:
+        done = completed(Path(t.out)) if resume else None
+        if done is not None:
+            records[t.run_id] = done
+        else:
+            todo.append(t)
+    print(f"sweep: {len(tasks)} runs in {len({t.cell for t in tasks})} cells; {len(records)} kept from before, "
+          f"{len(todo)} to run on {scheduler or f'{workers} local workers'}", flush=True)
+    if not todo:
+        return records
+    from dask.distributed import as_completed
+    client, cluster = _client(workers, scheduler)
+    try:
+        futures = {client.submit(run_task, t, key=f"micron-run-{t.run_id}-{time.time_ns()}", pure=False): t
+                   for t in todo}
+        for fut in as_completed(futures):
+            t = futures[fut]
+            try:
+                rec = fut.result()
+            except Exception as exc:   # the worker died or the task could not run there
+                rec = {"run_id": t.run_id, "cell": t.cell, "task": asdict(t), "status": "failed",
+                       "why": f"{type(exc).__name__}: {exc}", "result": None}
+            records[t.run_id] = rec
+            Path(t.out).mkdir(parents=True, exist_ok=True)
+            (Path(t.out) / RUN_FILE).write_text(json.dumps(rec, indent=2, default=float))
+            if rec.get("result") is not None and not (Path(t.out) / "result.json").exists():
+                (Path(t.out) / "result.json").write_text(json.dumps(rec["result"], indent=2, default=float))
+            s = (rec.get("result") or {}).get("summary", {})
+            print(f"sweep: {t.run_id}: {rec['status']}"
+                  + (f"  mean {s.get('mean_um', float('nan')):.1f} um  ({rec.get('wall_s', 0):.0f} s wall)"
+                     if rec["status"] == "done" else f"  ({rec.get('why')})"), flush=True)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return records
 
 
 def run_sweep(args: argparse.Namespace) -> int:
@@ -238,43 +281,8 @@ def run_sweep(args: argparse.Namespace) -> int:
         print(f"sweep: {exc}", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
-    records: dict[str, dict] = {}
-    todo = []
-    for t in tasks:
-        done = completed(Path(t.out)) if args.resume else None
-        if done is not None:
-            records[t.run_id] = done
-        else:
-            todo.append(t)
-    print(f"sweep: {len(tasks)} runs in {len({t.cell for t in tasks})} cells; {len(records)} kept from before, "
-          f"{len(todo)} to run on {args.scheduler or f'{args.workers} local workers'}", flush=True)
     t0 = time.monotonic()
-    if todo:
-        from dask.distributed import as_completed
-        client, cluster = _client(args)
-        try:
-            futures = {client.submit(run_task, t, key=f"micron-run-{t.run_id}-{time.time_ns()}", pure=False): t
-                       for t in todo}
-            for fut in as_completed(futures):
-                t = futures[fut]
-                try:
-                    rec = fut.result()
-                except Exception as exc:   # the worker died or the task could not run there
-                    rec = {"run_id": t.run_id, "cell": t.cell, "task": asdict(t), "status": "failed",
-                           "why": f"{type(exc).__name__}: {exc}", "result": None}
-                records[t.run_id] = rec
-                Path(t.out).mkdir(parents=True, exist_ok=True)
-                (Path(t.out) / RUN_FILE).write_text(json.dumps(rec, indent=2, default=float))
-                if rec.get("result") is not None and not (Path(t.out) / "result.json").exists():
-                    (Path(t.out) / "result.json").write_text(json.dumps(rec["result"], indent=2, default=float))
-                s = (rec.get("result") or {}).get("summary", {})
-                print(f"sweep: {t.run_id}: {rec['status']}"
-                      + (f"  mean {s.get('mean_um', float('nan')):.1f} um  ({rec.get('wall_s', 0):.0f} s wall)"
-                         if rec["status"] == "done" else f"  ({rec.get('why')})"), flush=True)
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
+    records = execute(tasks, args.workers, args.scheduler, args.resume)
     wall = time.monotonic() - t0
     ordered = [records[t.run_id] for t in tasks if t.run_id in records]
     md, rows = table(ordered, tasks)
