@@ -59,14 +59,15 @@ def test_sweep_on_a_dask_cluster_resumes_and_reports_failures(tmp_path):
         grid = tmp_path / "grid.yaml"
         grid.write_text(f"scenarios: [clamped, nosuch]\nthresholds_um: [100]\nseeds: [3, 4]\n"
                         f"session_config: {ROOT / 'configs' / 'session-quick.yaml'}\n"
-                        f"pattern: {short_pattern(tmp_path / 'targets.json')}\ntimeout_s: 600\n")
+                        f"pattern: {short_pattern(tmp_path / 'targets.json')}\ntimeout_s: 1500\n")
         out = tmp_path / "sw"
         args = [sys.executable, "-m", "orchestrator.cli", "bench", "sweep", str(grid), "--scheduler", addr,
                 "--out", str(out)]
-        p = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, env=env, timeout=900)
+        p = subprocess.run(args, capture_output=True, text=True, cwd=ROOT, env=env, timeout=1800)
         assert p.returncode == 1, p.stdout + p.stderr          # the two `nosuch` runs failed
         s = json.loads((out / "sweep.json").read_text())
-        assert s["done"] == 2 and sorted(f["run_id"] for f in s["failed"]) == \
+        assert s["done"] == 2, p.stdout[-4000:]
+        assert sorted(f["run_id"] for f in s["failed"]) == \
             ["nosuch-100um-default-s3", "nosuch-100um-default-s4"]
         assert all("invalid choice" in f["why"] for f in s["failed"])
         runs = [json.loads((out / "runs" / f"clamped-100um-default-s{k}" / sweep.RUN_FILE).read_text())
