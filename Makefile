@@ -6,18 +6,27 @@ STAMP := $(VENV)/.installed
 
 .PHONY: run test setup clean
 
+# One line per step. pip runs at -qq: errors still print (and fail the step); warnings do not,
+# among them the machine's pip config naming package folders that do not exist.
+PIP := $(BIN)/python -m pip install -qq --disable-pip-version-check
+
 $(BIN)/python:
-	$(PY) -m venv $(VENV)
+	@echo "setup: creating $(VENV) ($$($(PY) --version))"
+	@$(PY) -m venv $(VENV)
 
 $(STAMP): $(BIN)/python pyproject.toml
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
-	touch $(STAMP)
+	@echo "setup: updating pip"
+	@$(PIP) --upgrade pip
+	@echo "setup: installing micron-laser and its dependencies (a minute or two the first time)"
+	@$(PIP) -e '.[test]'
+	@touch $(STAMP)
+	@echo "setup: ready: $(BIN)/micron"
 
 setup: $(STAMP)
 
 run: setup
-	$(BIN)/micron session --scenario handheld --threshold-um 100
+	@echo "run: micron session --scenario handheld --threshold-um 100"
+	@$(BIN)/micron session --scenario handheld --threshold-um 100
 
 test: setup
 	bash tests/setup_system.sh
