@@ -142,9 +142,18 @@ def _extra_verbs():
 
 
 def main(argv: list[str] | None = None) -> int:
+    from orchestrator.preflight import explain
+
     args = build_parser().parse_args(argv)
     _logging(args.verbose)
-    return args.func(args) or 0
+    try:
+        return args.func(args) or 0
+    except Exception as exc:   # a set-up problem gets one line with its fix; a bug keeps its traceback
+        why = explain(exc)
+        if why is None or args.verbose:
+            raise
+        print(f"micron {args.verb}: {why}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -21,6 +21,7 @@ from orchestrator import motion, patterns
 from orchestrator.errors import OrchestratorError, ResultError
 from orchestrator.phases import PhaseMachine
 from orchestrator.report import default_versions, validate_result
+from orchestrator.session_progress import ProgressTracker
 from protocol import messages as m
 from services.node import Node, serve
 
@@ -72,6 +73,8 @@ class Orchestrator:
         node.subscribe("device/asap/pose", self.on_pose)
         node.subscribe("device/laser/event", self.laser.append)
         node.subscribe("scoring/result", lambda s: setattr(self, "score", s))
+        self.progress = ProgressTracker()
+        node.subscribe("vision/result", self.progress.on_vision)
         self.heartbeats: dict[str, float] = {}
         node.subscribe("*/heartbeat", lambda hb: self.heartbeats.__setitem__(hb.service, time.monotonic()))
 
@@ -142,6 +145,7 @@ class Orchestrator:
     def run_session(self, cmd: m.SessionCommand) -> None:
         self.cmd, self.score, self.abort_requested, self.detail = cmd, None, False, ""
         self.treat_counts = (0, 0)
+        self.progress.begin("resetting the rig")
         self.laser.clear()
         self.phases = PhaseMachine()
         out = Path(cmd.out_dir)
@@ -266,7 +270,9 @@ class Orchestrator:
         tip, axis, rcm = self.neutral()
         surface_point = tip + self.cfg["d_lim_mm"] * axis
         prog = motion.calibration_scan(tip, rcm, surface_point_mm=surface_point, **self.cfg["calibration_scan"])
+        self.progress.begin("calibration scan", "tip samples", "tip", prog.duration_s, self.program_id + 1)
         start, end = self.run_trajectory(prog)
+        self.progress_step("solving the calibration", note=self.progress_count())
         reply = self.vision("calibrate", start, end, str(out / "calibration.json"))
         self.calibration = reply.calibration
         self.offset_mm = np.asarray(reply.calibration.tip_offset_mm, float)
@@ -277,7 +283,9 @@ class Orchestrator:
         tip, axis, rcm = self.neutral()
         prog = motion.reconstruction_sweep(tip, rcm, surface_point_mm=tip + self.cfg["d_lim_mm"] * axis,
                                            height_mm=self.cfg["d_lim_mm"], **self.cfg["reconstruction_sweep"])
+        self.progress.begin("reconstruction sweep", "beam spots", "beam", prog.duration_s, self.program_id + 1)
         start, end = self.run_trajectory(prog, calibration_id=self.calibration.calibration_id)
+        self.progress_step("fitting the plane", note=self.progress_count())
         reply = self.vision("reconstruct", start, end)
         if reply.calibration is not None:      # the matrices were refined with the beam's spots
             self.calibration = reply.calibration
@@ -290,6 +298,7 @@ class Orchestrator:
                 "pattern_centre_mm": (tip + t * axis).tolist()}
 
     def make_plan(self, cmd: m.SessionCommand) -> m.Plan:
+        self.progress_step("planning the pattern")
         pattern = patterns.load_targets(cmd.pattern) if cmd.pattern else patterns.paper_pattern()
         zones = [patterns.AvoidanceZone(np.asarray(z["center_uv_mm"], float), float(z["radius_mm"]), z.get("name", "zone"))
                  for z in self.cfg.get("zones", [])]
@@ -316,6 +325,7 @@ class Orchestrator:
         how = self.cfg["scenarios"].get(cmd.scenario, {"mode": "automated", "tracking": False})
         targets = np.array([t.p_mm for t in plan.targets])
         self.permit_laser("treat")
+        self.progress.begin("treatment", "targets burnt", total=len(plan.targets))
         pid = self.send_program("treat", targets_mm=targets, target_ids=np.array([t.target_id for t in plan.targets]),
                                 threshold_um=float(cmd.threshold_um), rcm_mm=self.plan_rcm, mode=how["mode"],
                                 rate_hz=float(cmd.rate_hz or 1.0), zones=self.plan_zones, tracking=bool(how["tracking"]),
@@ -349,6 +359,7 @@ class Orchestrator:
                              for t in plan.targets]
         scoring_alive = self._scoring_alive()
         if scoring_alive:
+            self.progress_step("scoring the burns", note=f"{treat['burns']} burns")
             self.wait(lambda: self.score is not None and self.score.plan_id == plan.plan_id
                       and bool(self.score.image_summary), "the scoring service", self.cfg["scoring_timeout_s"])
             s = self.score
@@ -379,6 +390,15 @@ class Orchestrator:
         return time.monotonic() - self.heartbeats.get("scoring", -1e9) < 3.0
 
     # ------------------------------------------------------------ state
+    def progress_count(self) -> str:
+        done, _ = self.progress.counts(self.ctrl)
+        return f"{done:.0f} {self.progress.unit}"
+
+    def progress_step(self, activity: str, note: str = "") -> None:
+        """A step with nothing to count (a solve, a fit, the plan): published at once, as it starts."""
+        self.progress.begin(activity, note=note)
+        self.publish_state()
+
     def publish_state(self) -> None:
         self.last_state_wall = time.monotonic()
         cmd = self.cmd
@@ -394,6 +414,9 @@ class Orchestrator:
             threshold_um=cmd.threshold_um if cmd else 0.0,
             planned=self.treat_counts[0], burnt=self.treat_counts[1],
             running_mean_um=mean, out_dir=cmd.out_dir if cmd else "", detail=self.detail))
+        if cmd is not None:
+            self.node.publish("session/progress", self.progress.snapshot(
+                self.pose.stamp_ns if self.pose else 0, cmd.out_dir, str(self.phases.phase.value), c, mean))
 
 
 def main(argv: list[str]) -> int:

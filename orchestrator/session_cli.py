@@ -9,8 +9,10 @@ from datetime import datetime
 from pathlib import Path
 
 import protocol
-from orchestrator import report
+from orchestrator import preflight, report, runs_cli
 from orchestrator.launcher import Launcher
+from orchestrator.progress import Progress
+from orchestrator.session_view import SessionView
 from orchestrator.watch import collect_heartbeats, wait_for_services
 from protocol import keys as K
 from protocol import messages as m
@@ -38,6 +40,7 @@ def format_row(result: dict) -> str:
 
 
 IDLE_PHASES = ("idle", "done", "aborted")
+SERVICES_TIMEOUT_S = 120.0  # wall seconds for every process's first heartbeat (a loaded machine is slow to import)
 STATE_WAIT_S = 1.5   # the orchestrator publishes its state at least every 0.5 s
 
 
@@ -45,8 +48,8 @@ class SessionRun:
     """Send `start`, follow `session/state`, return the phase it ended in ("done", "aborted",
     "timeout", or "busy" when the service set is running another session: nothing was started)."""
 
-    def __init__(self, endpoint: str | None, quiet: bool = False):
-        self.endpoint, self.quiet = endpoint, quiet
+    def __init__(self, endpoint: str | None, quiet: bool = False, view=None):
+        self.endpoint, self.quiet, self.view = endpoint, quiet, view   # view: a SessionView or None
         self.state: m.SessionState | None = None
         self.last_line = ""
         self.out_dir = ""    # ours, once start is sent: only our session's progress is printed
@@ -59,18 +62,21 @@ class SessionRun:
         self.state = st
         if not self.out_dir or st.out_dir != self.out_dir:
             return
-        line = f"[{st.phase:<11}] burns {st.burnt}/{st.planned}"
-        if st.running_mean_um >= 0:
-            line += f"  running mean {st.running_mean_um:6.1f} um"
-        if st.detail:
-            line += f"  {st.detail}"
-        if line != self.last_line and not self.quiet:
-            print(line, flush=True)
-            self.last_line = line
+        if self.view is not None:
+            self.view.on_state(st)
+
+    def on_progress(self, sample) -> None:
+        try:
+            p = protocol.decode(sample.payload.to_bytes(), m.SessionProgress, str(sample.key_expr))
+        except protocol.DecodeError:
+            return
+        if self.view is not None and self.out_dir and p.out_dir == self.out_dir:
+            self.view.on_progress(p)
 
     def run(self, cmd: m.SessionCommand, timeout_s: float) -> str:
         with zconfig.open_client(self.endpoint) as s:
             sub = s.declare_subscriber(K.key("session/state"), self.on_state)
+            sub_progress = s.declare_subscriber(K.key("session/progress"), self.on_progress)
             try:
                 # Another client's session running here: say so instead of following it (and, on
                 # a timeout, aborting it).
@@ -101,6 +107,7 @@ class SessionRun:
                 return "timeout"
             finally:
                 sub.undeclare()
+                sub_progress.undeclare()
 
 
 def running_orchestrator(endpoint: str) -> bool:
@@ -109,6 +116,31 @@ def running_orchestrator(endpoint: str) -> bool:
     if not wait_port(*endpoint_port(endpoint), timeout_s=0.3):
         return False
     return "orchestrator" in collect_heartbeats(endpoint, seconds=1.5, until={"orchestrator"})
+
+
+def start_router(launcher: Launcher, endpoint: str, out: Path) -> None:
+    """Start the router (or use a bare one already there) and the services; a port another program
+    holds, or a router that does not come up, is a `UserError` saying what to do."""
+    from orchestrator.launcher import endpoint_port
+    host, port = endpoint_port(endpoint)
+    router = True
+    if preflight.port_in_use(host, port):
+        try:     # a Zenoh router with no service set: ours join it
+            zconfig.open_client(endpoint).close()
+            router = False
+        except Exception:
+            raise preflight.UserError(
+                f"port {port} is in use by a program that is not a Zenoh router, so the rig cannot start "
+                f"there: free it, or choose another port with MICRON_ZENOH_CONNECT=tcp/{host}:PORT and "
+                f"MICRON_ZENOH_LISTEN=tcp/{host}:PORT") from None
+    try:
+        launcher.start(router=router, timeout_s=preflight.ROUTER_START_S)
+    except RuntimeError:
+        log = out / "logs" / "router.log"
+        tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
+        raise preflight.UserError(
+            f"the Zenoh router did not listen on {endpoint} within {preflight.ROUTER_START_S:.0f} s"
+            + (f" ({tail[0][:160]})" if tail else "") + f"; its log: {log}") from None
 
 
 def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]:
@@ -120,35 +152,46 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
     args.out_resolved = str(out)
     endpoint = args.endpoint
     launcher = None
-    if not running_orchestrator(endpoint):
-        launcher = Launcher(endpoint=endpoint, log_dir=out / "logs",
-                            env={"MICRON_CLOCK": "realtime" if args.realtime else "accelerated",
-                                 "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed)})
-        launcher.start()
-        names = launcher.names()
-        beats = wait_for_services(names, endpoint, timeout_s=60)
-        missing = [n for n in names if n not in beats]
-        if missing:
-            launcher.stop()
-            print(f"session: no heartbeat from {', '.join(missing)} (logs in {out / 'logs'})", file=sys.stderr)
-            return 2, None
-    try:
-        if watch is not None:
-            watch.endpoint = endpoint
-            watch.__enter__()
-        cmd = m.SessionCommand(command="start", scenario=args.scenario, threshold_um=float(args.threshold_um),
-                               rate_hz=float(args.rate_hz), seed=int(args.seed),
-                               pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
-                               out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
-        t0 = time.monotonic()
-        run = SessionRun(endpoint, quiet=args.quiet)
-        phase = run.run(cmd, args.timeout)
-        wall = time.monotonic() - t0
-    finally:
-        if watch is not None and hasattr(watch, "session"):
-            watch.__exit__(None, None, None)
-        if launcher is not None:
-            launcher.stop()
+    missing: list[str] = []
+    view = getattr(args, "view", None) or SessionView(Progress(mode="off" if args.quiet else None))
+    with view:
+        if not running_orchestrator(endpoint):
+            launcher = Launcher(endpoint=endpoint, log_dir=out / "logs",
+                                env={"MICRON_CLOCK": "realtime" if args.realtime else "accelerated",
+                                     "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed)})
+            for warning in preflight.monitor_ports():
+                view.print(f"session: {warning}")
+            start_router(launcher, endpoint, out)
+            names = launcher.names()
+            view.services(0, len(names))
+            beats = wait_for_services(names, endpoint, timeout_s=SERVICES_TIMEOUT_S,
+                                      on_beat=lambda heard: view.services(len(heard & set(names)), len(names)))
+            missing = [n for n in names if n not in beats]
+            if missing:
+                launcher.stop()
+        if not missing:
+            try:
+                if watch is not None:
+                    watch.endpoint = endpoint
+                    watch.__enter__()
+                cmd = m.SessionCommand(command="start", scenario=args.scenario, threshold_um=float(args.threshold_um),
+                                       rate_hz=float(args.rate_hz), seed=int(args.seed),
+                                       pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
+                                       out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
+                t0 = time.monotonic()
+                run = SessionRun(endpoint, quiet=args.quiet, view=view)
+                phase = run.run(cmd, args.timeout)
+                wall = time.monotonic() - t0
+            finally:
+                if watch is not None and hasattr(watch, "session"):
+                    watch.__exit__(None, None, None)
+                if launcher is not None:
+                    launcher.stop()
+    if missing:
+        print(f"session: no heartbeat from {', '.join(missing)} within {SERVICES_TIMEOUT_S:.0f} s "
+              f"(their logs: {out / 'logs'}); a loaded machine starts slower: try again, or "
+              f"`micron up --check` to see which service fails", file=sys.stderr)
+        return 2, None
     if phase == "busy":
         st = run.state
         print(f"session: the service set at {endpoint} is running another session (phase {st.phase}, "
@@ -168,6 +211,8 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
         return 1, result
     print(format_row(result))
     print(f"session: wrote {result_path} ({wall:.1f} s wall)")
+    if not args.quiet:
+        runs_cli.after_session(out, result)
     return 0, result
 
 

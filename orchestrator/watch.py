@@ -10,8 +10,10 @@ from services import zconfig
 
 
 def collect_heartbeats(endpoint: str | None = None, seconds: float = 1.5,
-                       until: set[str] | None = None, ns: str | None = None) -> dict[str, m.Heartbeat]:
-    """Heartbeats heard within `seconds` (or until every name in `until` was heard)."""
+                       until: set[str] | None = None, ns: str | None = None,
+                       on_beat=None) -> dict[str, m.Heartbeat]:
+    """Heartbeats heard within `seconds` (or until every name in `until` was heard); `on_beat(names)`
+    is called with the names heard so far whenever a new one is heard."""
     beats: dict[str, m.Heartbeat] = {}
 
     def on_sample(sample) -> None:
@@ -24,7 +26,11 @@ def collect_heartbeats(endpoint: str | None = None, seconds: float = 1.5,
     with zconfig.open_client(endpoint) as session:
         sub = session.declare_subscriber(K.key("*/heartbeat", ns), on_sample)
         deadline = time.monotonic() + seconds
+        heard = 0
         while time.monotonic() < deadline:
+            if on_beat is not None and len(beats) != heard:
+                heard = len(beats)
+                on_beat(set(beats))
             if until is not None and until <= set(beats):
                 break
             time.sleep(0.05)
@@ -32,8 +38,9 @@ def collect_heartbeats(endpoint: str | None = None, seconds: float = 1.5,
     return beats
 
 
-def wait_for_services(names: list[str], endpoint: str | None = None, timeout_s: float = 20.0) -> dict[str, m.Heartbeat]:
-    return collect_heartbeats(endpoint, seconds=timeout_s, until=set(names))
+def wait_for_services(names: list[str], endpoint: str | None = None, timeout_s: float = 20.0,
+                      on_beat=None) -> dict[str, m.Heartbeat]:
+    return collect_heartbeats(endpoint, seconds=timeout_s, until=set(names), on_beat=on_beat)
 
 
 def print_status(beats: dict[str, m.Heartbeat], expected: list[str]) -> None:

@@ -64,6 +64,8 @@ KEYS: tuple[KeySpec, ...] = (
             "start, pause, resume, abort"),
     KeySpec("session/state", m.SessionState, "orchestrator", "monitors, CLI, recorder", "on change + 2 Hz",
             "phase and progress"),
+    KeySpec("session/progress", m.SessionProgress, "orchestrator", "CLI, monitors, recorder", "2 Hz",
+            "the current activity: samples, spots or burns done of planned"),
     KeySpec("session/plan", m.Plan, "orchestrator", "controller, monitors, recorder", "per plan",
             "targets and zones"),
     KeySpec("*/heartbeat", m.Heartbeat, "every service", "launcher, monitors", "1 Hz", "liveness"),

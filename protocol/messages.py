@@ -356,6 +356,21 @@ class SessionState(Message):
     detail: str = F("str")
 
 
+
+@dataclass
+class SessionProgress(Message):
+    """What the session is doing now and how far it is: the CLI's and the monitors' progress line."""
+    SCHEMA = "micron.SessionProgress"
+    stamp_ns: int = F("int", unit="ns", doc="device time of the latest progress")
+    out_dir: str = F("str", doc="the session this belongs to (as in SessionState)")
+    phase: str = F("str", choices=PHASES)
+    activity: str = F("str", doc="what is being done, in words: 'calibration scan', 'treatment', ...")
+    unit: str = F("str", doc="what done and total count: 'tip samples', 'beam spots', 'targets burnt'; '' none")
+    done: float = F("float")
+    total: float = F("float", doc="planned amount; 0 when not known")
+    error_um: float = F("float", unit="um", doc="mean error of the burns so far, -1 before the first")
+    note: str = F("str", doc="a short figure beside the count ('' none)")
+
 # ---------------------------------------------------------------- every service
 
 @dataclass
