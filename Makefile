@@ -29,8 +29,10 @@ run: setup
 	@$(BIN)/micron session --scenario handheld --threshold-um 100
 
 test: setup
-	bash tests/setup_system.sh
-	$(BIN)/python -m pytest -q
+	@echo "test: system packages the tests use (docker-compose, chromium)"
+	@bash tests/setup_system.sh
+	@echo "test: $(BIN)/python -m pytest -q"
+	@$(BIN)/python -m pytest -q
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache

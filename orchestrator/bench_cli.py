@@ -7,7 +7,9 @@ import time
 from pathlib import Path
 
 from orchestrator import report
+from orchestrator.progress import Progress
 from orchestrator.session_cli import add_session_args, run_session
+from orchestrator.session_view import BenchView
 
 # (scenario, threshold_um, rate_hz): the paper's Table I settings with a fixed surface
 FIXED_SURFACE = (("clamped", 20, 1.0), ("clamped", 50, 1.0), ("clamped", 100, 1.0),
@@ -40,24 +42,29 @@ def run_table(args: argparse.Namespace) -> int:
             {"scenario": s[0], "threshold_um": s[1], "rate_hz": s[2]}) in args.only)
     results, failed = [], []
     t0 = time.monotonic()
-    for scenario, threshold, rate in settings:
-        for trial in range(args.trials):
-            seed = args.seed0 + trial
-            run = argparse.Namespace(**{**vars(args), "scenario": scenario, "threshold_um": threshold, "rate_hz": rate,
-                                        "seed": seed, "out": str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{seed}"),
-                                        "pattern": None, "realtime": False, "quiet": True})
-            done = _completed(Path(run.out)) if args.resume else None
-            if done is not None:
-                print(f"bench: {run.out}: completed before, kept (--resume)")
-                code, result = 0, done
-            else:
-                code, result = run_session(run)
-            if code == 0 and result is not None:
-                result["setting"] = report.setting_of(result)
-                results.append(result)
-            else:
-                failed.append({"scenario": scenario, "threshold_um": threshold, "rate_hz": rate, "seed": seed,
-                               "why": (result or {}).get("aborted", f"exit {code}")})
+    with Progress() as progress:   # runs done of planned, with the current run's phase
+        view = BenchView(progress, len(settings) * args.trials)
+        for scenario, threshold, rate in settings:
+            for trial in range(args.trials):
+                seed = args.seed0 + trial
+                run = argparse.Namespace(**{**vars(args), "scenario": scenario, "threshold_um": threshold,
+                                            "rate_hz": rate, "seed": seed,
+                                            "out": str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{seed}"),
+                                            "pattern": None, "realtime": False, "quiet": True, "view": view})
+                view.start_run(f"{scenario} {threshold:g} um {rate:g} Hz seed {seed}")
+                done = _completed(Path(run.out)) if args.resume else None
+                if done is not None:
+                    view.print(f"bench: {run.out}: completed before, kept (--resume)")
+                    code, result = 0, done
+                else:
+                    code, result = run_session(run)
+                if code == 0 and result is not None:
+                    result["setting"] = report.setting_of(result)
+                    results.append(result)
+                else:
+                    failed.append({"scenario": scenario, "threshold_um": threshold, "rate_hz": rate, "seed": seed,
+                                   "why": (result or {}).get("aborted", f"exit {code}")})
+                view.end_run()
     md, table = report.table1(results)
     md_img, table_img = report.table1(results, source="image_summary")
     table["image_analysis"] = table_img

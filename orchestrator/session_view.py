@@ -62,3 +62,51 @@ class SessionView:
     def print(self, text: str) -> None:
         with self.lock:
             self.progress.print(text)
+
+
+class BenchView:
+    """A bench's progress: runs done of planned on one line, with the current run's phase and
+    activity beside it. Passed to each `run_session` (as `args.view`); the bench owns the display."""
+
+    def __init__(self, progress: Progress, planned: int) -> None:
+        self.progress, self.planned = progress, planned
+        self.lock = threading.Lock()
+        self.done = 0
+        self.current = ""
+
+    def __enter__(self) -> "BenchView":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        pass
+
+    def start_run(self, name: str) -> None:
+        with self.lock:
+            self.current = name
+            self._show("starting")
+
+    def end_run(self) -> None:
+        with self.lock:
+            self.done += 1
+            self._show("")
+
+    def _show(self, what: str) -> None:
+        note = f"now {self.current}: {what}" if what and self.done < self.planned else ""
+        self.progress.update("bench", "bench       runs", self.done, self.planned, "runs", note)
+
+    def services(self, heard: int, expected: int) -> None:
+        with self.lock:
+            self._show(f"starting the services {heard}/{expected}")
+
+    def on_progress(self, p: m.SessionProgress) -> None:
+        _, _, done, total, unit, note = progress_fields(p)
+        amount = (f" {done:.0f}/{total:.0f} {unit}" if total else "") + (f" {note}" if note else "")
+        with self.lock:
+            self._show(f"{p.phase} {p.activity}{amount}")
+
+    def on_state(self, st: m.SessionState) -> None:
+        pass
+
+    def print(self, text: str) -> None:
+        with self.lock:
+            self.progress.print(text)

@@ -97,12 +97,14 @@ def convert(topic: str, payload: bytes, log_time_ns: int, jpeg_quality: int) -> 
 
 
 def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality: int = 90,
-                    compression: str = "zstd") -> ExportStats:
-    """Write `dst` from the recording `src`; returns what was written and left out."""
+                    compression: str = "zstd", on_progress=None) -> ExportStats:
+    """Write `dst` from the recording `src`; returns what was written and left out.
+    `on_progress(done, total)`: messages read of the file's total (0 when the file has no summary)."""
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError("the export must not overwrite its input")
-    meta = reading.info(src).metadata
+    src_info = reading.info(src)
+    meta, total = src_info.metadata, src_info.messages
     stats = ExportStats()
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".part")  # a failed export leaves no half file under the real name
@@ -115,7 +117,9 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality
                 w.add_metadata(name, dict(values))
             w.add_metadata("micron-export", {"source": str(src), "exporter": LIBRARY})
             out = _Out(w)
-            for rec in reading.messages(src):
+            for n_read, rec in enumerate(reading.messages(src), 1):
+                if on_progress is not None and n_read % 200 == 0:   # a callback per message would cost
+                    on_progress(n_read, total)
                 try:
                     schema_name, data = convert(rec.topic, rec.data, rec.log_time_ns, jpeg_quality)
                 except (DecodeError, msgpack.ExtraData, ValueError) as exc:

@@ -10,9 +10,12 @@ def cmd_export(args: argparse.Namespace) -> int:
     from services.export.foxglove_mcap import export_foxglove
     from services.recorder.reading import NotMcap
 
+    from orchestrator.progress import Progress
     try:
-        stats = export_foxglove(args.input, args.output, jpeg_quality=args.jpeg_quality,
-                                compression=args.compression)
+        with Progress(sys.stderr) as progress:
+            stats = export_foxglove(args.input, args.output, jpeg_quality=args.jpeg_quality,
+                                    compression=args.compression, on_progress=lambda done, total: progress.update(
+                                        "export", "export      messages read", done, total, "messages"))
     except FileNotFoundError as exc:
         print(f"export: no such file {exc.filename or args.input}", file=sys.stderr)
         return 2

@@ -44,6 +44,7 @@ MAX_AWAITING = 256           # processed outputs kept for a recorded output that
 WORST_FRAMES = 5
 LIMIT_READ_ON = 2000         # records read past --max-frames for the last pairs' results (~2 s of poses)
 DEFAULT_TOLERANCE_PX = 0.05
+PROGRESS_EVERY = 200         # records between progress callbacks (one per record would cost)
 
 
 def _put_bounded(table, key, value) -> int:
@@ -424,8 +425,9 @@ def _pose_stamp(payload: bytes) -> int | None:
 
 
 def reprocess(path: str | Path, tracker: bool = True, tolerance_px: float = DEFAULT_TOLERANCE_PX,
-              max_frames: int | None = None) -> ReprocessReport:
-    """Re-run vision (and the tracker) on the recording at `path`; see the module's doc."""
+              max_frames: int | None = None, on_progress=None) -> ReprocessReport:
+    """Re-run vision (and the tracker) on the recording at `path`; see the module's doc.
+    `on_progress(done, total)`: messages read of the file's relevant ones (total 0 when not known)."""
     t0 = time.monotonic()
     path = Path(path)
     if not path.is_file():
@@ -455,7 +457,10 @@ def reprocess(path: str | Path, tracker: bool = True, tolerance_px: float = DEFA
                "vision/result": m.VisionResult, "vision/calibration": m.Calibration,
                "vision/surface": m.Surface, "session/plan": m.Plan, "tracker/pose": m.TrackerPose}
     limited, after = False, 0      # --max-frames reached; records read since
-    for rec in reading.messages(path, topics=lambda t: t in rel_of):
+    total = sum(c.messages for t, c in info.channels.items() if t in rel_of)
+    for n_read, rec in enumerate(reading.messages(path, topics=lambda t: t in rel_of), 1):
+        if on_progress is not None and n_read % PROGRESS_EVERY == 0:
+            on_progress(n_read, total)
         rel = rel_of[rec.topic]
         if rel == "device/asap/pose":
             stamp = _pose_stamp(rec.data)

@@ -14,9 +14,12 @@ def cmd_reprocess(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 1:
         print(f"reprocess: --max-frames must be >= 1, got {args.max_frames}", file=sys.stderr)
         return 2
+    from orchestrator.progress import Progress
     try:
-        report = rp.reprocess(args.file, tracker=not args.no_tracker, tolerance_px=args.tolerance_px,
-                              max_frames=args.max_frames)
+        with Progress(sys.stderr) as progress:
+            report = rp.reprocess(args.file, tracker=not args.no_tracker, tolerance_px=args.tolerance_px,
+                                  max_frames=args.max_frames, on_progress=lambda done, total: progress.update(
+                                      "reprocess", "reprocess   messages read", done, total, "messages"))
     except rp.BadRecording as exc:
         print(f"reprocess: {exc}", file=sys.stderr)
         return 2

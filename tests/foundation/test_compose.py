@@ -14,7 +14,8 @@ from tests.conftest import ROOT
 def compose_config() -> dict:
     exe = shutil.which("docker-compose")
     if exe is None:
-        pytest.fail("docker-compose is not installed (tests/setup_system.sh installs Debian's package)")
+        pytest.fail("docker-compose is not installed: `sudo apt-get install docker-compose` (Debian's package; "
+                    "`make test` as root installs it)", pytrace=False)
     out = subprocess.run([exe, "-f", str(ROOT / "docker-compose.yml"), "config"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr

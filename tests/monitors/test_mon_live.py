@@ -200,7 +200,8 @@ def test_terminal_monitor_quits_on_ctrl_c(rig):
 def _browser():
     from playwright.sync_api import sync_playwright
     if not os.path.exists(CHROMIUM):
-        pytest.fail(f"{CHROMIUM} is missing (tests/setup_system.sh installs Debian's chromium)")
+        pytest.fail(f"{CHROMIUM} is missing: `sudo apt-get install chromium` (Debian's package; `make test` "
+                    "as root installs it)", pytrace=False)
     pw = sync_playwright().start()
     return pw, pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
 
