@@ -40,7 +40,7 @@ def format_row(result: dict) -> str:
 
 
 IDLE_PHASES = ("idle", "done", "aborted")
-SERVICES_TIMEOUT_S = 120.0  # wall seconds for every process's first heartbeat (a loaded machine is slow to import)
+SERVICES_TIMEOUT_S = 300.0  # wall seconds for every live process's first heartbeat (one that exits fails at once)
 STATE_WAIT_S = 1.5   # the orchestrator publishes its state at least every 0.5 s
 
 
@@ -118,6 +118,33 @@ def running_orchestrator(endpoint: str) -> bool:
     return "orchestrator" in collect_heartbeats(endpoint, seconds=1.5, until={"orchestrator"})
 
 
+def wait_for_start(launcher: Launcher, endpoint: str, view) -> tuple[list[str], str]:
+    """Wait for every process's first heartbeat, patiently while they live (a loaded machine imports
+    slowly), at once when one exits. ([], "") when all are up, else (the missing, why)."""
+    names = launcher.names()
+    heard: set[str] = set()
+    deadline = time.monotonic() + SERVICES_TIMEOUT_S
+
+    def on_beat(now: set[str]) -> None:
+        heard.update(now & set(names))
+        view.services(len(heard), len(names))
+
+    while time.monotonic() < deadline:
+        on_beat(set(wait_for_services(sorted(set(names) - heard), endpoint, timeout_s=3.0, on_beat=on_beat)))
+        if heard >= set(names):
+            return [], ""
+        dead = {n: c for n, c in launcher.dead().items() if n not in heard}
+        if dead:
+            name, code = next(iter(dead.items()))
+            log = launcher.log_dir / f"{name}.log" if launcher.log_dir else None
+            last = (log.read_text(errors="replace").strip().splitlines() or [""])[-1][:200] if log and log.exists() else ""
+            return sorted(set(names) - heard), (f"{name} exited with code {code} before its first heartbeat"
+                                                 + (f": {last}" if last else ""))
+    missing = sorted(set(names) - heard)
+    return missing, (f"no heartbeat from {', '.join(missing)} within {SERVICES_TIMEOUT_S:.0f} s; "
+                     "a loaded machine starts slower: try again, or `micron up --check` to see which fails")
+
+
 def start_router(launcher: Launcher, endpoint: str, out: Path) -> None:
     """Start the router (or use a bare one already there) and the services; a port another program
     holds, or a router that does not come up, is a `UserError` saying what to do."""
@@ -164,9 +191,7 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
             start_router(launcher, endpoint, out)
             names = launcher.names()
             view.services(0, len(names))
-            beats = wait_for_services(names, endpoint, timeout_s=SERVICES_TIMEOUT_S,
-                                      on_beat=lambda heard: view.services(len(heard & set(names)), len(names)))
-            missing = [n for n in names if n not in beats]
+            missing, why = wait_for_start(launcher, endpoint, view)
             if missing:
                 launcher.stop()
         if not missing:
@@ -188,9 +213,7 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
                 if launcher is not None:
                     launcher.stop()
     if missing:
-        print(f"session: no heartbeat from {', '.join(missing)} within {SERVICES_TIMEOUT_S:.0f} s "
-              f"(their logs: {out / 'logs'}); a loaded machine starts slower: try again, or "
-              f"`micron up --check` to see which service fails", file=sys.stderr)
+        print(f"session: {why} (their logs: {out / 'logs'})", file=sys.stderr)
         return 2, None
     if phase == "busy":
         st = run.state
