@@ -16,6 +16,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 PLAIN_INTERVAL_S = 5.0     # a log gains a line every few seconds at most, per running activity
+STILL_FACTOR = 6          # with nothing new, a plain line every 6 intervals (30 s) says it is still going
 ETA_WINDOW_S = 20.0        # the rate behind the estimate: recent enough to follow a phase's changes
 
 
@@ -121,13 +122,14 @@ class Progress:
     def __enter__(self) -> "Progress":
         if self.mode == "live":
             from rich.console import Console
-            from rich.progress import BarColumn, Progress as RichProgress, SpinnerColumn, TextColumn
+            from rich.progress import BarColumn, Progress as RichProgress, SpinnerColumn, TextColumn, TimeElapsedColumn
 
             console = Console(file=self.stream)
             self._bar = RichProgress(
                 SpinnerColumn(finished_text="[green]✓"), TextColumn("{task.description}"),
                 BarColumn(bar_width=24), TextColumn("{task.fields[amount]}"), TextColumn("{task.fields[note]}"),
-                TextColumn("[dim]{task.fields[times]}"), console=console, refresh_per_second=8, transient=False)
+                TimeElapsedColumn(), TextColumn("[dim]{task.fields[eta]}"), console=console, refresh_per_second=8,
+                transient=False)
             self._bar.__enter__()
         return self
 
@@ -159,8 +161,11 @@ class Progress:
         act.rate.add(now, float(done))
         if self.mode == "live":
             self._render(act, now)
-        elif self.mode == "plain" and changed and now - self.last_plain_s >= self.interval_s:
-            self._plain(act, now)
+        elif self.mode == "plain":
+            quiet_s = now - self.last_plain_s
+            # a change at most every interval; no change, still a line now and then: it is alive
+            if (changed and quiet_s >= self.interval_s) or quiet_s >= STILL_FACTOR * self.interval_s:
+                self._plain(act, now)
 
     def finish(self, key: str, note: str | None = None) -> None:
         act = self.activities.get(key)
@@ -187,7 +192,7 @@ class Progress:
     # ---------------------------------------------------------------- output
     def _start(self, act: Activity) -> None:
         if self.mode == "live":
-            self._tasks[act.key] = self._bar.add_task(act.label, total=None, amount="", note="", times="")
+            self._tasks[act.key] = self._bar.add_task(act.label, total=None, amount="", note="", eta="")
         elif self.mode == "plain":
             self._plain(act, self.clock())
 
@@ -196,11 +201,9 @@ class Progress:
         print(act.line(now), file=self.stream, flush=True)
 
     def _render(self, act: Activity, now: float) -> None:
-        times = format_duration(now - act.started_s)
-        if not act.finished and act.total:
-            times += f"  eta {format_duration(act.eta_s())}"
+        eta = f"eta {format_duration(act.eta_s())}" if not act.finished and act.total else ""
         total, completed = act.total, act.done
         if not total:   # an unknown amount: a pulsing bar, full once finished
             total, completed = (1.0, 1.0) if act.finished else (None, 0.0)
         self._bar.update(self._tasks[act.key], description=act.label, completed=completed, total=total,
-                         amount=act.amount(), note=act.note, times=times)
+                         amount=act.amount(), note=act.note, eta=eta)
