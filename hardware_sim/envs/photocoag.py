@@ -13,6 +13,7 @@ Observation (a dict; "images", "frame_new" and "frame_time_s" only with images=T
   target_uv_mm  (2,) the current target in the plan's surface frame (mm)
   target_index  index of the current target in the plan (len(plan) once all are burnt)
   laser_fired   1 if a pulse started during this step
+  fire_refused  1 if this step's fire request was refused (see below)
   images        (2, 600, 800, 3) uint8: the latest left and right frames (bgr8, 30 Hz)
   frame_new     1 if that frame was triggered during this step; frame_time_s (1,) its trigger time
 The rig's calibration, plane and plan (RigKnowledge: estimates) are in reset's info["rig"].
@@ -45,6 +46,7 @@ delay in [0, random_start_s) so the tremor, the eye and the noise differ from ep
 from __future__ import annotations
 
 import copy
+import math
 from collections import OrderedDict
 
 import gymnasium as gym
@@ -72,8 +74,15 @@ def prepared_rig(scenario: str, seed: int, fidelity, calibration, pattern_uv_mm)
     return copy.deepcopy(_CACHE[key])
 
 
-def _asap_row(a) -> np.ndarray:
-    return np.concatenate([a.platform_p_mm, a.platform_q_xyzw, a.handle_p_mm, a.handle_q_xyzw])
+def _asap_rows(samples) -> np.ndarray:
+    out = np.empty((len(samples), 14))
+    for i, a in enumerate(samples):
+        row = out[i]
+        row[0:3] = a.platform_p_mm
+        row[3:7] = a.platform_q_xyzw
+        row[7:10] = a.handle_p_mm
+        row[10:14] = a.handle_q_xyzw
+    return out
 
 
 class PhotocoagEnv(gym.Env):
@@ -115,6 +124,7 @@ class PhotocoagEnv(gym.Env):
             "target_uv_mm": spaces.Box(-1e2, 1e2, (2,), np.float64),
             "target_index": spaces.Discrete(n + 1),
             "laser_fired": spaces.Discrete(2),
+            "fire_refused": spaces.Discrete(2),
         }
         if self.images:
             obs.update(images=spaces.Box(0, 255, IMAGE_SHAPE, np.uint8), frame_new=spaces.Discrete(2),
@@ -176,14 +186,15 @@ class PhotocoagEnv(gym.Env):
     def step(self, action):
         if self.world is None:
             raise RuntimeError("call reset() before step()")
-        a = np.clip(np.asarray(action, dtype=np.float64).reshape(4), -1.0, 1.0)
-        if not np.all(np.isfinite(a)):
+        a = np.asarray(action, dtype=np.float64).reshape(4)
+        if not np.isfinite(a).all():
             raise ValueError(f"action must be finite, got {action!r}")
+        a = a.clip(-1.0, 1.0)
         w = self.world
-        self._goal = self._in_workspace(self._goal + a[:3] * self.max_increment_mm)
-        w.set_goal(self._goal, self._rcm, self._offset)
-        if a[3] > 0.0:
-            self._fire()
+        if a[0] != 0.0 or a[1] != 0.0 or a[2] != 0.0:
+            self._goal = self._in_workspace(self._goal + a[:3] * self.max_increment_mm)
+            w.set_goal(self._goal, self._rcm)    # the offset stays the calibrated one set at reset
+        refused = a[3] > 0.0 and not self._fire()
         reward, terminated, fired, frame_new, burn = 0.0, False, False, False, None
         rows = []
         for _ in range(self.k):
@@ -203,7 +214,7 @@ class PhotocoagEnv(gym.Env):
             if terminated or self._idx >= self.n_targets:
                 break
         reward -= self.time_cost_per_s * len(rows) * w.dt_s
-        self._recent = (self._recent + rows)[-self.k:]
+        self._recent = rows if len(rows) == self.k else (self._recent + rows)[-self.k:]
         if self._idx >= self.n_targets and not self._end:
             self._end, terminated = "done", True
         t_s = (w.stamp_ns - self._t0_ns) * 1e-9
@@ -213,23 +224,27 @@ class PhotocoagEnv(gym.Env):
         info = self._info()
         if burn is not None:
             info["burn"] = {"target_index": burn["target_index"], "error_um": burn["error_um"]}
-        return self._obs(fired, frame_new), float(reward), bool(terminated), bool(truncated), info
+        return self._obs(fired, frame_new, refused), float(reward), bool(terminated), bool(truncated), info
 
     def _in_workspace(self, goal: np.ndarray) -> np.ndarray:
-        d = goal - self._ws_centre
-        ax = float(d @ self._ws_axis)
-        rad = d - ax * self._ws_axis
-        r = float(np.linalg.norm(rad))
+        c, u = self._ws_centre, self._ws_axis
+        d0, d1, d2 = goal[0] - c[0], goal[1] - c[1], goal[2] - c[2]
+        ax = d0 * u[0] + d1 * u[1] + d2 * u[2]
+        r0, r1, r2 = d0 - ax * u[0], d1 - ax * u[1], d2 - ax * u[2]
+        r = math.sqrt(r0 * r0 + r1 * r1 + r2 * r2)
+        if abs(ax) <= self._ws_half_len and r <= self._ws_radius:
+            return goal
         ax = min(max(ax, -self._ws_half_len), self._ws_half_len)
-        if r > self._ws_radius:
-            rad = rad * (self._ws_radius / r)
-        return self._ws_centre + ax * self._ws_axis + rad
+        f = self._ws_radius / r if r > self._ws_radius else 1.0
+        return np.array([c[0] + ax * u[0] + f * r0, c[1] + ax * u[1] + f * r1, c[2] + ax * u[2] + f * r2])
 
-    def _refuse(self, reason: str) -> None:
+    def _refuse(self, reason: str) -> bool:
         self.refusals[reason] = self.refusals.get(reason, 0) + 1
+        return False
 
-    def _fire(self) -> None:
-        """The device's check of a fire request, from its own latest ASAP pose (fail closed)."""
+    def _fire(self) -> bool:
+        """The device's check of a fire request, from its own latest ASAP pose (fail closed); True
+        when the pulse is on its way."""
         k = self.rig
         if self._idx >= self.n_targets:
             return self._refuse("target_not_in_plan")
@@ -251,13 +266,12 @@ class PhotocoagEnv(gym.Env):
                     reasons.append("in_avoidance_zone")
                     break
         if reasons:
-            for reason in reasons:
-                self._refuse(reason)
-            return
+            return self._refuse(reasons[0])
         bid = self.world.request_fire()
         if bid is None:
             return self._refuse("pulse_in_progress")
         self._pending[bid] = self._idx
+        return True
 
     def _land(self, ev) -> dict:
         """A pulse that started: its burn scored against the simulator's truth (reward only)."""
@@ -285,18 +299,19 @@ class PhotocoagEnv(gym.Env):
         return {"target_index": idx, "error_um": err, "end": end}
 
     # ------------------------------------------------------------------ views
-    def _obs(self, fired: bool, frame_new: bool) -> dict:
+    def _obs(self, fired: bool, frame_new: bool, refused: bool = False) -> dict:
         rows = self._recent
         if len(rows) < self.k:   # only at a reset with fewer samples than a step holds
             rows = [rows[0]] * (self.k - len(rows)) + rows
         idx = min(self._idx, self.n_targets - 1)
         obs = {
-            "asap": np.stack([_asap_row(a) for a in rows]),
+            "asap": _asap_rows(rows),
             "time_s": np.array([(self.world.stamp_ns - self._t0_ns) * 1e-9]),
             "goal_mm": self._goal.copy(),
             "target_uv_mm": self.rig.targets_uv_mm[idx].copy(),
             "target_index": int(self._idx),
             "laser_fired": int(fired),
+            "fire_refused": int(refused),
         }
         if self.images:
             obs["images"] = self._frame.copy()

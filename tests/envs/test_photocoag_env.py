@@ -1,0 +1,165 @@
+"""micron/Photocoag-v0: the Gymnasium contract, determinism, no truth in the observation, fail-closed
+firing, and the project's controller (vision on the images + the controller core) burning the plan.
+
+One calibrated rig (clamped, seed 1, the quick calibration) is built once for the module: the env
+caches it per process, so every test after the first resets in milliseconds.
+"""
+import importlib.util
+from pathlib import Path
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import hardware_sim.envs  # noqa: F401  (registers the env)
+from hardware_sim.world import World
+
+ROOT = Path(__file__).resolve().parents[2]
+KW = dict(scenario="clamped", calibration="quick", rig_seed=1)
+STATE_KEYS = {"asap", "time_s", "goal_mm", "target_uv_mm", "target_index", "laser_fired", "fire_refused"}
+IMAGE_KEYS = {"images", "frame_new", "frame_time_s"}
+
+
+def make(**kw):
+    return gym.make("micron/Photocoag-v0", **{**KW, **kw})
+
+
+def rollout(env, seed, actions):
+    out = [env.reset(seed=seed)]
+    for a in actions:
+        out.append(env.step(a))
+        if out[-1][2] or out[-1][3]:
+            break
+    return out
+
+
+def wander(n, seed, fire_every=0):
+    """Small random tip moves; a fire flag every `fire_every` steps (never when 0)."""
+    rng = np.random.default_rng(seed)
+    acts = rng.uniform(-0.02, 0.02, (n, 4)).astype(np.float32)
+    acts[:, 3] = -1.0
+    if fire_every:
+        acts[fire_every - 1::fire_every, 3] = 1.0
+    return acts
+
+
+def test_check_env_and_registration():
+    check_env(make().unwrapped)
+    env = gym.make("hardware_sim.envs:micron/Photocoag-v0", **KW)    # the "module:id" form needs no import
+    assert env.spec.id == "micron/Photocoag-v0"
+    obs, info = env.reset(seed=3)
+    assert set(obs) == STATE_KEYS and obs in env.observation_space
+    assert len(info["rig"]["targets_uv_mm"]) == 32 and info["burns_done"] == 0
+
+
+def test_same_seed_and_actions_same_rollout_other_seed_differs():
+    acts = wander(400, 7, fire_every=150)
+    a = rollout(make(), 11, acts)
+    b = rollout(make(), 11, acts)
+    c = rollout(make(), 12, acts)
+    assert len(a) == len(b)
+    for x, y in zip(a, b):
+        for part_x, part_y in zip(x, y):
+            assert gym.utils.env_checker.data_equivalence(part_x, part_y, exact=True)
+    assert not np.array_equal(a[-1][0]["asap"], c[-1][0]["asap"])
+    assert a[-1][-1]["burns_done"] >= 1 or a[-1][-1]["refused_fires"] >= 1   # the fires were handled
+
+
+def test_observation_carries_no_truth(monkeypatch):
+    """Stepping without a pulse never reads the simulator's truth; a pulse reads it only for the reward:
+    with the truth's burns shifted 1 mm the observations stay the same and the reward changes."""
+    env = make(images=True)
+    obs, info = env.reset(seed=5)
+    assert set(obs) == STATE_KEYS | IMAGE_KEYS
+    w = env.unwrapped.world
+    truth = w.truth()
+    rig = info["rig"]
+    # the rig's knowledge is the pipeline's estimate, not the simulator's values
+    assert not np.allclose(rig["tip_offset_mm"], truth.tip_offset_mm, atol=1e-4)
+    assert not np.allclose(rig["M_left"] / rig["M_left"][2, 3], truth.M_left / truth.M_left[2, 3], atol=1e-6)
+    # the poses are the tracker's measurements (noisy), not the platform's true pose
+    assert 0 < np.linalg.norm(obs["asap"][-1, :3] - truth.platform_p_mm) < 0.05
+
+    def no_truth(self):
+        raise AssertionError("the observation path read the simulator's truth")
+
+    monkeypatch.setattr(World, "truth", no_truth)
+    for a in wander(120, 1):
+        obs, *_ = env.step(a)
+    monkeypatch.undo()
+
+    real_truth = World.truth
+
+    def shifted(self):
+        tr = real_truth(self)
+        burns = tuple(type(b)(**{**b.__dict__, "center_eye_mm": b.center_eye_mm + np.array([1.0, 0.0, 0.0])})
+                      for b in tr.burns)
+        return type(tr)(**{**{k: getattr(tr, k) for k in tr.__dataclass_fields__}, "burns": burns})
+
+    fire = np.array([0, 0, 0, 1], np.float32)
+    runs = []
+    for patch in (False, True):
+        if patch:
+            monkeypatch.setattr(World, "truth", shifted)
+        env.reset(seed=5)
+        runs.append(env.step(fire))
+    (o1, r1, *_), (o2, r2, *_) = runs
+    assert o1["laser_fired"] == 1
+    for k in o1:
+        assert np.array_equal(o1[k], o2[k]), k
+    assert r1 != r2
+
+
+def test_fail_closed_refusals_do_nothing_and_are_counted():
+    env = make(time_limit_s=1.0)
+    obs, info = env.reset(seed=2)
+    u = env.unwrapped
+    up = -u.rig.tool_axis      # away from the surface
+    # 1 mm up the probe: the tip leaves the depth window (+-0.3 mm around 3 mm)
+    inc = np.r_[up * 1.0 / u.max_increment_mm / 10, -1.0].astype(np.float32)
+    for _ in range(10):
+        obs, *_ = env.step(inc)
+    for _ in range(100):
+        obs, *_ = env.step(np.array([0, 0, 0, -1], np.float32))
+    obs, r, term, trunc, info = env.step(np.array([0, 0, 0, 1], np.float32))
+    assert obs["fire_refused"] == 1 and info["refusals"] == {"depth_out_of_range": 1}
+    for _ in range(30):
+        obs, r, term, trunc, info = env.step(np.array([0, 0, 0, 0], np.float32))
+        assert obs["laser_fired"] == 0
+    assert info["burns_done"] == 0 and not term
+    assert u.world.truth().burns == ()
+
+
+def test_time_limit_truncates():
+    env = make(time_limit_s=0.05)
+    env.reset(seed=1)
+    steps, trunc = 0, False
+    while not trunc:
+        _, r, term, trunc, info = env.step(np.zeros(4, np.float32))
+        steps += 1
+        assert not term and r == pytest.approx(-0.001)
+    assert steps == 50 and info["end"] == "time_limit"
+
+
+def test_vector_env_steps_several_at_once():
+    envs = gym.make_vec("micron/Photocoag-v0", num_envs=2, vectorization_mode="sync", **KW)
+    obs, info = envs.reset(seed=[1, 2])
+    assert obs["asap"].shape == (2, 1, 14)
+    for _ in range(20):
+        obs, r, term, trunc, info = envs.step(np.zeros((2, 4), np.float32))
+    assert r.shape == (2,) and not np.array_equal(obs["asap"][0], obs["asap"][1])
+    envs.close()
+
+
+def test_wrapped_controller_burns_the_whole_pattern():
+    spec = importlib.util.spec_from_file_location("photocoag_controller", ROOT / "examples" / "photocoag_controller.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    env = make(images=True, random_start_s=0.0)
+    res = mod.run_episode(env, mod.ControllerPolicy(env.unwrapped.max_increment_mm, 100.0), seed=1)
+    print(f"\nenv controller clamped 100 um (quick calibration): {res['burnt']}/{res['planned']} burnt, "
+          f"mean {res['mean_um']:.1f} max {res['max_um']:.1f} um, treat {res['treat_time_s']:.2f} s, "
+          f"refusals {res['refusals']}")
+    assert res["end"] == "done" and res["burnt"] == res["planned"] == 32
+    assert res["max_um"] < 100.0 and res["refusals"] == {}
