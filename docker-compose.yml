@@ -70,3 +70,8 @@ services:
       OMP_NUM_THREADS: "1"
       MICRON_FOXGLOVE_HOST: 0.0.0.0
     ports: ["127.0.0.1:8765:8765"]
+  # Optional (off unless asked, as in `micron up --ros2`): `docker compose --profile ros2 up`.
+  ros2:
+    <<: *service
+    command: ["micron", "service", "ros2"]
+    profiles: ["ros2"]

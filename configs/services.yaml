@@ -1,6 +1,7 @@
 # The one declared list of processes. `micron up` starts the router, then these, in order;
 # docker-compose.yml mirrors this list service for service and command for command
 # (tests/foundation/test_compose.py proves it). `micron service NAME` runs one of them.
+# A service marked `optional` starts only when asked (`micron up --with NAME`, a compose profile).
 router:
   command: [micron, router]
 services:
@@ -40,3 +41,8 @@ services:
     entry: services.foxglove.node:main
     command: [micron, service, foxglove]
     doc: the Foxglove bridge (every key as JSON, cameras as CompressedImage), port 8765 or MICRON_FOXGLOVE_PORT
+  - name: ros2
+    entry: services.ros2.node:main
+    command: [micron, service, ros2]
+    optional: true
+    doc: the rig as ROS 2 topics (rmw_zenoh keys, CDR, liveliness) under CRTK names; read-only; off unless asked

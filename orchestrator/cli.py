@@ -51,7 +51,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     from orchestrator.launcher import Launcher
     from orchestrator.watch import wait_for_services, print_status
 
-    launcher = Launcher(endpoint=args.endpoint, env=_service_env(args), log_dir=args.log_dir)
+    launcher = Launcher(endpoint=args.endpoint, env=_service_env(args), log_dir=args.log_dir,
+                        extra=["ros2"] if args.ros2 else [])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -123,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--scenario", default=None)
     u.add_argument("--seed", type=int, default=None)
     u.add_argument("--log-dir", default=None, type=lambda x: __import__("pathlib").Path(x))
+    u.add_argument("--ros2", action="store_true", help="also the ros2 service: the rig as ROS 2 topics (rmw_zenoh)")
     u.set_defaults(func=cmd_up)
 
     st = sub.add_parser("status", help=cmd_status.__doc__)

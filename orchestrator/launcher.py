@@ -65,6 +65,7 @@ class Launcher:
     endpoint: str = "tcp/127.0.0.1:7447"
     env: dict[str, str] = field(default_factory=dict)
     only: list[str] | None = None          # a subset of the services, in list order
+    extra: list[str] = field(default_factory=list)   # optional services to start too
     log_dir: Path | None = None            # each process's stdout/stderr, else inherited
     procs: dict[str, subprocess.Popen] = field(default_factory=dict)
 
@@ -98,7 +99,8 @@ class Launcher:
                 self.stop()
                 raise RuntimeError(f"the router did not listen on {self.endpoint} within {timeout_s} s")
         for s in services:
-            if self.only is None or s.name in self.only:
+            wanted = s.name in self.only if self.only is not None else (not s.optional or s.name in self.extra)
+            if wanted:
                 self._spawn(s.name, s.command)
 
     def names(self) -> list[str]:

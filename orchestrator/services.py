@@ -17,6 +17,7 @@ class ServiceDecl:
     entry: str
     command: tuple[str, ...]
     doc: str = ""
+    optional: bool = False       # started only when asked for by name
 
     def main(self) -> Callable[[list[str]], int]:
         module, func = self.entry.split(":")
@@ -25,7 +26,8 @@ class ServiceDecl:
 
 def load(path: Path = SERVICES_FILE) -> tuple[tuple[str, ...], list[ServiceDecl]]:
     data = yaml.safe_load(path.read_text())
-    services = [ServiceDecl(s["name"], s["entry"], tuple(s["command"]), s.get("doc", "")) for s in data["services"]]
+    services = [ServiceDecl(s["name"], s["entry"], tuple(s["command"]), s.get("doc", ""),
+                            bool(s.get("optional", False))) for s in data["services"]]
     return tuple(data["router"]["command"]), services
 
 

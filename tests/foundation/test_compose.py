@@ -32,6 +32,8 @@ def test_compose_validates_and_matches_launcher():
         assert tuple(c["command"]) == s.command, f"{s.name}: compose runs {c['command']}, launcher {s.command}"
         assert c["environment"]["MICRON_ZENOH_CONNECT"] == "tcp/router:7447"
         assert c["build"]["context"] == str(ROOT)
+        # an optional service starts only with its profile, as `micron up` starts it only when asked
+        assert (c.get("profiles") == [s.name]) == s.optional, f"{s.name}: profiles {c.get('profiles')}"
     router = conf["services"]["router"]
     assert router["image"].startswith("eclipse/zenoh")
     assert any("7447" in str(p) for p in router["ports"])

@@ -58,7 +58,7 @@ class Rig:
         for d in self.artifacts:
             d.mkdir(parents=True, exist_ok=True)
         # the recorder would write ~0.5 GB per session here and is not what is tested
-        names = [s.name for s in svc.load()[1] if s.name != "recorder"]
+        names = [s.name for s in svc.load()[1] if s.name != "recorder" and not s.optional]
         self.launcher = Launcher(endpoint=self.endpoint, only=names, log_dir=base / "logs", env={
             "MICRON_CLOCK": "realtime", "MICRON_WEB_PORT": str(self.web_port),
             "MICRON_FOXGLOVE_PORT": str(self.foxglove_port), "MICRON_RUNS_DIR": str(base / "runs")})
