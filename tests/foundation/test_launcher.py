@@ -41,7 +41,7 @@ def _alive(pid: int) -> bool:
 
 def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
     _, services = svc.load()
-    names = {s.name for s in services}
+    names = {s.name for s in services if not s.optional}    # what `micron up` starts unasked
     env = dict(os.environ, MICRON_ZENOH_CONNECT=endpoint, MICRON_ZENOH_LISTEN=endpoint)
     up = subprocess.Popen([str(ROOT / ".venv/bin/micron") if (ROOT / ".venv/bin/micron").exists() else sys.executable,
                            *([] if (ROOT / ".venv/bin/micron").exists() else ["-m", "orchestrator.cli"]),
