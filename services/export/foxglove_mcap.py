@@ -1,5 +1,8 @@
 """Transcode a recording (msgpack channels) into one Foxglove reads: JSON with JSON schemas, and
-the cameras as `foxglove.CompressedImage` (protobuf, Foxglove's own schema from foxglove-sdk).
+the cameras as `foxglove.CompressedImage` (protobuf, Foxglove's own schema from foxglove-sdk), and
+the 3D scene (services/foxglove/scene.py): `<ns>/3d/transforms` (FrameTransforms), `<ns>/3d/scene`
+(SceneUpdate) and `<ns>/camera/<side>/calibration` (CameraCalibration), stamped at the log time
+of the message that changed them, as the images are.
 
 Each channel keeps its topic (the full key); each message keeps its log time, publish time and
 sequence. A CompressedImage's `timestamp` is the log time (receive time), the timeline Foxglove plays
@@ -20,12 +23,19 @@ from foxglove import messages as fm
 from mcap.writer import CompressionType, Writer
 
 import protocol
+from protocol import keys
 from protocol import messages as m
 from protocol.codec import DecodeError, unpack
 from services.export import images, jsonview
+from services.foxglove.scene import INPUT_KEYS as SCENE_KEYS
+from services.foxglove.scene import FoxgloveScene
+from services.foxglove.scene import topics as scene_topics
 from services.recorder import reading
 
 IMAGE_SCHEMA = "foxglove.CompressedImage"
+# Foxglove's own schemas (protobuf) this export writes: the images and the 3D scene
+PROTOBUF = {IMAGE_SCHEMA: fm.CompressedImage, "foxglove.FrameTransforms": fm.FrameTransforms,
+            "foxglove.SceneUpdate": fm.SceneUpdate, "foxglove.CameraCalibration": fm.CameraCalibration}
 LIBRARY = f"micron-export/{protocol.__version__}"
 
 
@@ -33,6 +43,7 @@ LIBRARY = f"micron-export/{protocol.__version__}"
 class ExportStats:
     messages: int = 0
     images: int = 0
+    scene: int = 0                                          # 3D scene messages (transforms, entities, calibrations)
     skipped: Counter = field(default_factory=Counter)      # topic -> payloads left out
     reasons: dict[str, str] = field(default_factory=dict)  # topic -> the first reason
     channels: dict[str, str] = field(default_factory=dict)  # topic -> schema name written
@@ -53,8 +64,8 @@ class _Out:
     def schema(self, name: str) -> int:
         sid = self.schemas.get(name)
         if sid is None:
-            if name == IMAGE_SCHEMA:
-                s = fm.CompressedImage.get_schema()
+            if name in PROTOBUF:
+                s = PROTOBUF[name].get_schema()
                 sid = self.w.register_schema(s.name, s.encoding, s.data)
             elif name == jsonview.UNKNOWN:
                 sid = self.w.register_schema(name, jsonview.SCHEMA_ENCODING,
@@ -69,7 +80,7 @@ class _Out:
         """The channel of `topic`; None when it already holds another schema."""
         got = self.channels.get(topic)
         if got is None:
-            encoding = "protobuf" if schema_name == IMAGE_SCHEMA else jsonview.MESSAGE_ENCODING
+            encoding = "protobuf" if schema_name in PROTOBUF else jsonview.MESSAGE_ENCODING
             cid = self.w.register_channel(topic, encoding, self.schema(schema_name))
             got = self.channels[topic] = (cid, schema_name)
         return got[0] if got[1] == schema_name else None
@@ -115,6 +126,9 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality
                 w.add_metadata(name, dict(values))
             w.add_metadata("micron-export", {"source": str(src), "exporter": LIBRARY})
             out = _Out(w)
+            prefix = (reading.info(src).namespace or keys.namespace()) + "/"
+            scene = FoxgloveScene(prefix[:-1])
+            names = {t: f"foxglove.{cls.__name__}" for t, cls in scene_topics(prefix[:-1]).items()}
             for rec in reading.messages(src):
                 try:
                     schema_name, data = convert(rec.topic, rec.data, rec.log_time_ns, jpeg_quality)
@@ -132,6 +146,18 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality
                               sequence=rec.sequence)
                 stats.messages += 1
                 stats.images += schema_name == IMAGE_SCHEMA
+                rel = rec.topic[len(prefix):]
+                first_frame = schema_name == IMAGE_SCHEMA and rel.rsplit("/", 1)[-1] not in scene.scene.image_size
+                if rec.topic.startswith(prefix) and (rel in SCENE_KEYS or first_frame):
+                    # the 3D scene from the same message (decoded again: the view above is per key);
+                    # of the frames only each camera's first, for the image size
+                    msg = (m.CameraFrame if first_frame else m.REGISTRY[schema_name]).from_wire(
+                        unpack(rec.data, rec.topic), rec.topic)
+                    for topic, fmsg in scene.feed(rel, msg, rec.log_time_ns):
+                        sid = out.channel(topic, names[topic])
+                        w.add_message(sid, log_time=rec.log_time_ns, publish_time=rec.log_time_ns,
+                                      data=fmsg.encode())
+                        stats.scene += 1
             w.finish()
         os.replace(tmp, dst)
     finally:

@@ -17,12 +17,17 @@ import time
 from collections import Counter
 
 import foxglove
+import foxglove.channels
 import zenoh
 
+import protocol
 from orchestrator import services as declared
 from protocol import keys as K
 from protocol.codec import DecodeError
 from services.foxglove.bridge import Bridge, relayed_keys
+from services.foxglove.scene import INPUT_KEYS as SCENE_KEYS
+from services.foxglove.scene import FoxgloveScene
+from services.foxglove.scene import topics as scene_topics
 from services.node import Node, serve
 
 log = logging.getLogger("micron.foxglove")
@@ -74,10 +79,20 @@ class BridgeNode:
         self.server: foxglove.WebSocketServer | None = None
         self.last_try = -1e9
         self._reject_lock = threading.Lock()
+        # the 3D scene: its channels always advertised, its inputs subscribed while one is watched
+        self.scene = FoxgloveScene(node.ns)
+        self._scene_lock = threading.Lock()
+        self.scene_channels = {t: getattr(foxglove.channels, f"{cls.__name__}Channel")(t)
+                               for t, cls in scene_topics(node.ns).items()}
+        self.scene_subs: list[zenoh.Subscriber] = []
+        self.last_latched = 0.0
 
     def on_watch(self, event: Watch) -> None:
         topic, delta = event.topic, event.delta
         self.watchers[topic] = max(0, self.watchers[topic] + delta)
+        if topic in self.scene_channels:
+            self.watch_scene()
+            return
         relay = self.bridge.by_topic.get(topic)
         if relay is None:
             return
@@ -87,6 +102,41 @@ class BridgeNode:
         elif not self.watchers[topic] and topic in self.subs:
             self.subs.pop(topic).undeclare()
         self.node.stats["watched"] = sorted(self.subs)
+
+    def watch_scene(self) -> None:
+        watched = any(self.watchers[t] for t in self.scene_channels)
+        if watched and not self.scene_subs:
+            for rel in SCENE_KEYS:
+                cls = K.spec_for(rel, self.node.ns).msg
+                self.scene_subs.append(self.node.session.declare_subscriber(
+                    self.node.key(rel), lambda s, rel=rel, cls=cls: self.on_scene_sample(rel, cls, s)))
+            self.last_latched = 0.0
+        elif not watched and self.scene_subs:
+            for sub in self.scene_subs:
+                sub.undeclare()
+            self.scene_subs.clear()
+
+    def on_scene_sample(self, rel: str, cls, sample: zenoh.Sample) -> None:
+        now = time.time_ns()
+        try:
+            msg = protocol.decode(sample.payload.to_bytes(), cls, str(sample.key_expr))
+        except DecodeError as exc:
+            with self._reject_lock:
+                self.node.reject(str(sample.key_expr), exc)
+            return
+        with self._scene_lock:  # zenoh calls back on several threads; the scene is one state
+            for topic, fmsg in self.scene.feed(rel, msg, now):
+                self.scene_channels[topic].log(fmsg, log_time=now)
+
+    def log_latched(self) -> None:
+        """Static frames, calibrations and entities again each second, for a panel opened late."""
+        if not self.scene_subs or time.monotonic() - self.last_latched < 1.0:
+            return
+        self.last_latched = time.monotonic()
+        now = time.time_ns()
+        with self._scene_lock:
+            for topic, fmsg in self.scene.latched(now):
+                self.scene_channels[topic].log(fmsg, log_time=now)
 
     def on_sample(self, rel: str, sample: zenoh.Sample) -> None:
         recv_ns = time.time_ns()
@@ -117,12 +167,18 @@ class BridgeNode:
 
     def idle(self) -> None:
         self.ensure_server()
+        self.log_latched()
         self.node.stats.update(self.bridge.stats())
 
     def close(self) -> None:
         for sub in self.subs.values():
             sub.undeclare()
         self.subs.clear()
+        for sub in self.scene_subs:
+            sub.undeclare()
+        self.scene_subs.clear()
+        for ch in self.scene_channels.values():
+            ch.close()
         if self.server is not None:
             self.server.stop()
         self.bridge.close()

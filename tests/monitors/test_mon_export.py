@@ -93,7 +93,8 @@ def test_export_transcodes_a_recording(tmp_path, capsys):
         summary = reader.get_summary()
         channels = {c.topic: c for c in summary.channels.values()}
         schemas = summary.schemas
-        assert all(c.message_encoding == ("protobuf" if "camera" in t else "json") for t, c in channels.items())
+        assert all(c.message_encoding == ("protobuf" if "camera" in t or "/3d/" in t else "json")
+                   for t, c in channels.items())
         assert schemas[channels[f"{NS}/device/camera/left"].schema_id].name == "foxglove.CompressedImage"
         assert schemas[channels[f"{NS}/session/state"].schema_id].encoding == "jsonschema"
         assert schemas[channels[f"{NS}/lab/custom"].schema_id].name == "unknown"

@@ -81,10 +81,11 @@ def make_recording(path: Path, n_poses: int = 200, seed: int = 0) -> Recorded:
     last = None
     for i in range(n_poses):
         stamp = 1_000_000_000 + i * 1_000_000
-        rot = Rotation.from_euler("xyz", [0.05 * np.sin(i / 40), -0.03 + 0.02 * np.cos(i / 30), 0.2])
+        # the platform's +z (toward the tip) points down at the slide, tilted a little
+        rot = Rotation.from_euler("xyz", [np.pi + 0.05 * np.sin(i / 40), -0.03 + 0.02 * np.cos(i / 30), 0.2])
         p = np.array([0.3 * np.sin(i / 50), 0.2 * np.cos(i / 70), 0.0]) - rot.apply(OFFSET_MM) \
             + np.array([0.0, 0.0, 0.6])              # tip 0.6 mm above the slide
-        hrot = Rotation.from_euler("xyz", [0.01, 0.02 * np.sin(i / 60), 0.19])
+        hrot = Rotation.from_euler("xyz", [np.pi + 0.01, 0.02 * np.sin(i / 60), 0.19])
         pose = m.AsapPose(stamp_ns=stamp, seq=i, platform_p_mm=p, platform_q_xyzw=rot.as_quat(),
                           handle_p_mm=p + hrot.apply([0.0, 0.0, -25.0]) + 0.1, handle_q_xyzw=hrot.as_quat(),
                           frame_seq=-1, frame_stamp_ns=0, lockstep=True, run_id=1, answer=True)
