@@ -47,7 +47,7 @@ def test_sweep_on_a_dask_cluster_resumes_and_reports_failures(tmp_path):
     dask = str(Path(sys.executable).with_name("dask"))
     port = _port()
     addr = f"tcp://127.0.0.1:{port}"
-    env = dict(os.environ, MICRON_STARTUP_TIMEOUT_S="400")
+    env = dict(os.environ)
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
     try:
