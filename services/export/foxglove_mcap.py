@@ -97,12 +97,14 @@ def convert(topic: str, payload: bytes, log_time_ns: int, jpeg_quality: int) -> 
         return jsonview.UNKNOWN, jsonview.dumps(jsonview.plain(obj))
     msg = cls.from_wire(obj, topic)
     if isinstance(msg, m.CameraFrame):
+        fmt = msg.encoding if msg.encoding in ("png", "webp") else "jpeg"
         try:
-            data = images.frame_jpeg(msg, quality=jpeg_quality)
+            # lossless frames as recorded (Foxglove reads both): no decode, no second loss
+            data = bytes(msg.data) if fmt != "jpeg" else images.frame_jpeg(msg, quality=jpeg_quality)
         except ValueError as exc:
             raise DecodeError(topic, "data", str(exc)) from None
         img = fm.CompressedImage(timestamp=_timestamp(log_time_ns), frame_id=f"camera_{msg.camera}",
-                                 data=data, format="jpeg")
+                                 data=data, format=fmt)
         return IMAGE_SCHEMA, img.encode()
     return cls.SCHEMA, jsonview.dumps(jsonview.to_view(msg))
 

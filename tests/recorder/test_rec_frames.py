@@ -62,3 +62,22 @@ def test_raw_keeps_frames_as_received(tmp_path):
     assert [r.data for r in reading.messages(path)] == [payload]
     with pytest.raises(ValueError, match="frames"):
         Recorder(NS, out=tmp_path / "x.mcap", frames="gif")
+
+
+def test_foxglove_export_passes_lossless_frames_through(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from services.export.foxglove_mcap import export_foxglove
+    src, dst = tmp_path / "s.mcap", tmp_path / "f.mcap"
+    rec = Recorder(NS, out=src, frames="webp")
+    f = _frame(5)
+    rec.on_sample(key("device/camera/left"), f.encode(), T0_NS)
+    rec.close()
+    export_foxglove(src, dst)
+    with open(dst, "rb") as fh:
+        imgs = [msg for _, _, _, msg in make_reader(fh, decoder_factories=[DecoderFactory()]).iter_decoded_messages()]
+    assert len(imgs) == 1 and imgs[0].format == "webp"
+    import cv2
+    out = cv2.imdecode(np.frombuffer(imgs[0].data, np.uint8), cv2.IMREAD_COLOR)
+    assert np.array_equal(out, f.image())
