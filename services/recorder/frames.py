@@ -12,7 +12,7 @@ A frame is decoded into its CameraFrame, its pixels encoded, and the message enc
 Order is kept: a message waits behind the frames received before it. The encoder threads run at a
 lower priority (nice +10) so that they take the cycles the session leaves (encoding costs ~2 CPU s per
 simulated second, as much as the device itself); when they fall behind by more than `max_backlog`
-frames, a frame is stored raw rather than queued further (counted, not lost).
+frames, or when the file closes, a frame is stored raw rather than waited for (counted, not lost).
 """
 from __future__ import annotations
 
@@ -90,7 +90,7 @@ def _lower_priority() -> None:
 class OrderedEncoder:
     """Frames encoded on worker threads, every message handed on in the order it was received."""
 
-    def __init__(self, fmt: str, write: Callable[[str, bytes, int], None], workers: int = 2, max_backlog: int = 64):
+    def __init__(self, fmt: str, write: Callable[[str, bytes, int], None], workers: int = 2, max_backlog: int = 32):
         if fmt not in FORMATS or fmt == "raw":
             raise ValueError(f"frame format {fmt!r}: one of png, webp")
         self.fmt, self.write, self.max_backlog = fmt, write, max_backlog
@@ -117,14 +117,20 @@ class OrderedEncoder:
             self.queue.append((key, payload, recv_ns, payload))
         self.flush_ready()
 
-    def _items(self, wait: bool) -> Iterator[tuple[str, bytes, int]]:
+    def _items(self, wait: bool, hurry: bool = False) -> Iterator[tuple[str, bytes, int]]:
+        """Written in order: done items; with `wait`, every item (with `hurry`, frames whose encoding has
+        not started are not waited for: they go raw)."""
+        if hurry:
+            for _, item, _, _ in self.queue:
+                if isinstance(item, Future):
+                    item.cancel()   # only those not started; a running one is waited for
         while self.queue:
             key, item, recv_ns, raw = self.queue[0]
             if isinstance(item, Future):
                 if not wait and not item.done():
                     return
                 try:
-                    out = item.result()
+                    out = None if item.cancelled() else item.result()
                 except Exception:   # an encoder failure keeps the frame as it came
                     out = None
                 self.pending_frames -= 1
@@ -139,13 +145,20 @@ class OrderedEncoder:
             self.queue.popleft()
             yield key, item, recv_ns
 
+    def wait_idle(self, timeout_s: float | None = None) -> None:
+        """Wait until every queued frame is encoded (nothing is written)."""
+        from concurrent.futures import wait
+        wait([item for _, item, _, _ in self.queue if isinstance(item, Future)], timeout=timeout_s)
+
     def flush_ready(self) -> None:
         for key, payload, recv_ns in self._items(wait=False):
             self.write(key, payload, recv_ns)
 
     def drain(self) -> None:
-        """Everything queued, written (waits for the encoders)."""
-        for key, payload, recv_ns in self._items(wait=True):
+        """Everything queued, written now: a file closes (at a session's end or at SIGTERM, which the
+        launcher follows with SIGKILL within seconds), so frames still waiting for an encoder are
+        written raw rather than waited for; only encodes already running are."""
+        for key, payload, recv_ns in self._items(wait=True, hurry=True):
             self.write(key, payload, recv_ns)
 
     def close(self) -> None:

@@ -39,6 +39,7 @@ def test_order_kept_and_backlog_stored_raw(tmp_path):
         rec.encoder.max_backlog = backlog
         for j, (rel, payload) in enumerate(msgs):
             rec.on_sample(key(rel), payload, T0_NS + j)
+        rec.encoder.wait_idle()
         rec.close()
         st = rec.stats()
         assert (st["frames_encoded"], st["frames_stored_raw"]) == (24 - raw_expected, raw_expected)
@@ -73,6 +74,7 @@ def test_foxglove_export_passes_lossless_frames_through(tmp_path):
     rec = Recorder(NS, out=src, frames="webp")
     f = _frame(5)
     rec.on_sample(key("device/camera/left"), f.encode(), T0_NS)
+    rec.encoder.wait_idle()
     rec.close()
     export_foxglove(src, dst)
     with open(dst, "rb") as fh:
@@ -81,3 +83,19 @@ def test_foxglove_export_passes_lossless_frames_through(tmp_path):
     import cv2
     out = cv2.imdecode(np.frombuffer(imgs[0].data, np.uint8), cv2.IMREAD_COLOR)
     assert np.array_equal(out, f.image())
+
+
+def test_a_closing_file_does_not_wait_for_queued_frames(tmp_path):
+    """At a session's end or SIGTERM the queue is written at once: frames not yet encoded go raw."""
+    path = tmp_path / "c.mcap"
+    rec = Recorder(NS, out=path, frames="webp", encoder_workers=1)
+    frames = [_frame(i).encode() for i in range(20)]
+    for i, payload in enumerate(frames):
+        rec.on_sample(key("device/camera/left"), payload, T0_NS + i)
+    rec.close()
+    st = rec.stats()
+    assert st["frames_encoded"] + st["frames_stored_raw"] == 20 and st["frames_stored_raw"] >= 10
+    got = list(reading.messages(path))
+    assert len(got) == 20
+    assert all(np.array_equal(protocol.decode(r.data, m.CameraFrame).image(),
+                              protocol.decode(p, m.CameraFrame).image()) for r, p in zip(got, frames))

@@ -271,9 +271,11 @@ def test_reprocess_on_compressed_frames_equals_raw(recording, tmp_path, fmt):
     from services.recorder.service import Recorder
     out = tmp_path / f"{fmt}.mcap"
     rec = Recorder(NS, out=out, frames=fmt)
+    rec.encoder.max_backlog = 1000      # fed faster than a camera: every frame queued for its encoding
     raw = list(reading.messages(recording))
     for r in raw:
         rec.on_sample(r.topic, r.data, r.log_time_ns)
+    rec.encoder.wait_idle()
     rec.close()
     st = rec.stats()
     assert st["frames_encoded"] == 2 * (CAL_FRAMES + TREAT_FRAMES) and st["frames_stored_raw"] == 0
