@@ -1,6 +1,6 @@
-# The service set with a Zenoh router. Mirrors configs/services.yaml service for service and
-# command for command (tests/foundation/test_compose.py checks it). Clients connect to the router
-# by service name with scouting off (no multicast between containers).
+# Generated from configs/services.yaml by `python -m protocol.composegen`: edit the graph, not this
+# file (tests/foundation/test_compose.py checks that they agree and that compose accepts it).
+# Clients connect to the router by service name with scouting off (no multicast between containers).
 x-service: &service
   build: .
   image: micron-laser:latest
@@ -11,7 +11,7 @@ x-service: &service
     MICRON_NAMESPACE: ${MICRON_NAMESPACE:-micron/rig0}
     MICRON_CLOCK: ${MICRON_CLOCK:-realtime}
     MICRON_SCENARIO: ${MICRON_SCENARIO:-clamped}
-    OPENBLAS_NUM_THREADS: "1"            # deterministic reductions (see orchestrator/launcher.py)
+    OPENBLAS_NUM_THREADS: "1"            # deterministic reductions (see orchestrator/cli/launcher.py)
     OMP_NUM_THREADS: "1"
   volumes:
     - ./runs:/app/runs
@@ -43,8 +43,6 @@ services:
   scoring:
     <<: *service
     command: ["micron", "service", "scoring"]
-  # The monitors listen on all interfaces inside their container, published on the host's loopback.
-  # `environment` is repeated whole because a YAML merge (<<) replaces a map, it does not extend it.
   web:
     <<: *service
     command: ["micron", "service", "web"]
@@ -53,7 +51,7 @@ services:
       MICRON_NAMESPACE: ${MICRON_NAMESPACE:-micron/rig0}
       MICRON_CLOCK: ${MICRON_CLOCK:-realtime}
       MICRON_SCENARIO: ${MICRON_SCENARIO:-clamped}
-      OPENBLAS_NUM_THREADS: "1"
+      OPENBLAS_NUM_THREADS: "1"            # deterministic reductions (see orchestrator/cli/launcher.py)
       OMP_NUM_THREADS: "1"
       MICRON_WEB_HOST: 0.0.0.0
       MICRON_RUNS_DIR: /app/runs
@@ -66,7 +64,7 @@ services:
       MICRON_NAMESPACE: ${MICRON_NAMESPACE:-micron/rig0}
       MICRON_CLOCK: ${MICRON_CLOCK:-realtime}
       MICRON_SCENARIO: ${MICRON_SCENARIO:-clamped}
-      OPENBLAS_NUM_THREADS: "1"
+      OPENBLAS_NUM_THREADS: "1"            # deterministic reductions (see orchestrator/cli/launcher.py)
       OMP_NUM_THREADS: "1"
       MICRON_FOXGLOVE_HOST: 0.0.0.0
     ports: ["127.0.0.1:8765:8765"]

@@ -251,7 +251,7 @@ class Orchestrator:
 
     def vision(self, action: str, start_ns: int = 0, end_ns: int = 0, path: str = "") -> m.VisionReply:
         req = m.VisionRequest(action=action, start_ns=start_ns, end_ns=end_ns, path=path)
-        replies = self.node.session.get(self.node.key("vision/rpc"), payload=req.encode(), timeout=300.0)
+        replies = self.node.query("vision/rpc", req.encode(), timeout_s=300.0)
         for reply in replies:
             if reply.ok is None:
                 raise SessionError(f"vision/rpc {action}: {reply.err.payload.to_bytes().decode(errors='replace')}")

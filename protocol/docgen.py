@@ -4,20 +4,28 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-import yaml
-
+from protocol import graph
 from protocol import keys as K
 from protocol import messages as m
 from protocol.codec import Spec
 
 OUT = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
-SERVICES_YAML = OUT.parent.parent / "configs" / "services.yaml"
 
 
-def service_names() -> list[str]:
-    """The declared services (configs/services.yaml), then any the key table names beside them."""
-    declared = [s["name"] for s in yaml.safe_load(SERVICES_YAML.read_text())["services"]]
-    return list(dict.fromkeys(declared + list(K.SERVICES)))
+def _who(g: graph.Graph, spec: K.KeySpec) -> tuple[str, str]:
+    """(writers, readers) of a key, from the graph; `**` subscribers (recorder, replay) are summed up."""
+    if spec.kind == "query":
+        return ", ".join(g.who("queries", spec.rel)) + " (query)", ", ".join(g.who("serves", spec.rel)) + " (queryable)"
+    if spec.kind == "liveliness":
+        return ", ".join(g.who("liveliness", spec.rel, touching=True)), ", ".join(g.who("watches", spec.rel))
+    if "*" in spec.rel.split("/"):
+        writers = "every service"
+    else:
+        writers = ", ".join(n for n in g.who("publishes", spec.rel) if n != "replay")
+    everything = {s.name for s in g.services + g.clients if "**" in s.subscribes}
+    readers = [n for n in g.who("subscribes", spec.rel) if n not in everything]
+    readers += sorted(everything)
+    return writers, ", ".join(readers)
 
 
 def _type(spec: Spec) -> str:
@@ -112,12 +120,16 @@ def render() -> str:
         "| key (below the namespace) | message | publisher | subscribers | rate | what |",
         "|---|---|---|---|---|---|",
     ]
+    g = graph.load_graph()
     for s in K.KEYS:
+        writers, readers = _who(g, s)
         msg = "(token)" if s.kind == "liveliness" else f"[{s.msg.__name__}](#{s.msg.__name__.lower()})"
         if s.kind == "query":
             msg += " → [VisionReply](#visionreply)"
-        out.append(f"| `{s.rel}` | {msg} | {s.publisher} | {s.subscribers} | {s.rate} | {s.doc} |")
-    out += ["", "`*` stands for a service name: " + ", ".join(f"`{n}`" for n in service_names()) + ".", "",
+        out.append(f"| `{s.rel}` | {msg} | {writers} | {readers} | {s.rate} | {s.doc} |")
+    out += ["", "`*` stands for a service name: " + ", ".join(f"`{n}`" for n in graph.service_names()) + ".",
+            "Publishers and subscribers come from the graph (configs/services.yaml); `cli`, `replay` and",
+            "`monitor` are its clients (the `micron` verbs and the read-only monitors), not services.", "",
             "## Messages", ""]
     for cls in m.ALL_MESSAGES:
         out += [f"### {cls.__name__}", "", f"`schema: {cls.SCHEMA}`, `schema_version: {cls.VERSION}`. "

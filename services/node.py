@@ -1,6 +1,11 @@
 """The shared node skeleton: open a session, declare, decode, hand messages to the core, publish,
 heartbeat, count and log rejected messages, stop cleanly.
 
+A node named after a service of the graph (configs/services.yaml) may declare only the keys the graph
+lists for it: a subscription, publisher, queryable, query or liveliness declaration outside its lists
+raises GraphError, so the graph cannot drift from the code. A node of another name (a test's probe) is
+not checked.
+
 Zenoh delivers samples on its own threads; the node only decodes there (so validation happens at the
 edge) and queues the message. Every handler runs on the node's main thread, in arrival order, so the
 cores never see concurrency. Stop is an event like any other: SIGTERM or SIGINT ends the loop, then
@@ -21,6 +26,7 @@ from typing import Any, Callable
 import zenoh
 
 import protocol
+from protocol import graph
 from protocol import keys as K
 from protocol import messages as m
 from protocol.codec import DecodeError, Message
@@ -51,6 +57,10 @@ class Node:
         self._handlers: dict[str, Handler] = {}
         self._heartbeat_s = heartbeat_s
         self._signalled = False
+        try:
+            self.decl: graph.ServiceDecl | None = graph.find(name)
+        except KeyError:
+            self.decl = None
         self.session = zconfig.open_client(connect)
         self._hb_thread = threading.Thread(target=self._heartbeat_loop, name=f"{name}-heartbeat", daemon=True)
 
@@ -58,10 +68,17 @@ class Node:
     def key(self, rel: str) -> str:
         return K.key(rel, self.ns)
 
+    def check(self, kind: str, rel: str) -> None:
+        """Refuse a declaration the graph does not list for this service (kind: one of graph.KINDS)."""
+        if self.decl is not None and not self.decl.allows(kind, rel):
+            raise graph.GraphError(f"{self.name} declares {kind} {rel!r}, which {graph.GRAPH_FILE.name} does not "
+                                   f"list for it (its {kind}: {', '.join(getattr(self.decl, kind)) or 'none'})")
+
     def subscribe(self, rel: str, handler: Handler, cls: type[Message] | None = None) -> None:
         """Decode samples on `rel` as `cls` (default: the key table's class) and queue them."""
         if K.is_truth(rel) and not getattr(self, "allow_truth", False):
             raise PermissionError(f"{self.name}: services may not subscribe to simulator truth ({rel})")
+        self.check("subscribes", rel)
         full = self.key(rel)
         cls = cls or K.spec_for(rel, self.ns).msg
 
@@ -78,6 +95,7 @@ class Node:
 
     def queryable(self, rel: str, handler: Callable[[Message], Message], cls: type[Message] | None = None) -> None:
         """Answer queries on `rel`: the payload is decoded as `cls`, the handler's message is the reply."""
+        self.check("serves", rel)
         full = self.key(rel)
         cls = cls or K.spec_for(rel, self.ns).msg
 
@@ -95,11 +113,32 @@ class Node:
         self._declared.append(self.session.declare_queryable(full, on_query))
 
     def liveliness_token(self, rel: str) -> None:
+        self.check("liveliness", rel)
         self._declared.append(self.session.liveliness().declare_token(self.key(rel)))
+
+    def watch_liveliness(self, rel: str, callback: Callable[[zenoh.Sample], None], history: bool = True) -> None:
+        """Liveliness samples of the tokens under `rel`, on zenoh's thread (the callback only records)."""
+        self.check("watches", rel)
+        self._declared.append(self.session.liveliness().declare_subscriber(self.key(rel), callback, history=history))
+
+    def subscribe_raw(self, rel: str, callback: Callable[[zenoh.Sample], None], *, keep: bool = True) -> zenoh.Subscriber:
+        """Undecoded samples on zenoh's thread, for a node that handles payloads itself (the recorder, the
+        bridges). With keep=False the caller undeclares it (a subscription held only while watched)."""
+        self.check("subscribes", rel)
+        sub = self.session.declare_subscriber(self.key(rel), callback)
+        if keep:
+            self._declared.append(sub)
+        return sub
+
+    def query(self, rel: str, payload: bytes, timeout_s: float):
+        """The replies to a query on `rel` (an iterator of zenoh replies)."""
+        self.check("queries", rel)
+        return self.session.get(self.key(rel), payload=payload, timeout=timeout_s)
 
     def publish(self, rel: str, msg: Message) -> None:
         pub = self._publishers.get(rel)
         if pub is None:
+            self.check("publishes", rel)
             # Block rather than drop when the link is congested (zenoh's default drops): a lost frame
             # or goal would stall lockstep and silently thin a recording. Big frames are what congest.
             pub = self._publishers[rel] = self.session.declare_publisher(

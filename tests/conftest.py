@@ -10,7 +10,7 @@ import pytest
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from orchestrator.launcher import Launcher, free_port  # noqa: E402
+from orchestrator.cli.launcher import Launcher, free_port  # noqa: E402
 
 
 @pytest.fixture

@@ -6,7 +6,7 @@ import os
 
 import pytest
 
-from orchestrator.launcher import free_port
+from orchestrator.cli.launcher import free_port
 from tests.e2e_helpers import ROOT, micron, short_pattern
 
 pytestmark = pytest.mark.slow

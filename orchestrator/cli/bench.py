@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from orchestrator import report
-from orchestrator.session_cli import add_session_args, run_session
+from orchestrator.cli.session import add_session_args, run_session
 
 # (scenario, threshold_um, rate_hz): the paper's Table I settings with a fixed surface
 FIXED_SURFACE = (("clamped", 20, 1.0), ("clamped", 50, 1.0), ("clamped", 100, 1.0),

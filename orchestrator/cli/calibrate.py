@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 
 from orchestrator import patterns
-from orchestrator.session_cli import add_session_args, run_session
-from services.scoring.calibration_check import TruthWatch, evaluate, tip_detector_error_px
+from orchestrator.cli.session import add_session_args, run_session
+from orchestrator.simbench.calibration_check import TruthWatch, evaluate, tip_detector_error_px
 
 
 def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:

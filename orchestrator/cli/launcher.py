@@ -16,7 +16,7 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from orchestrator import services as svc
+from protocol import graph as svc
 
 log = logging.getLogger("micron.launcher")
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 import argparse
 import os
 import sys
+from orchestrator.cli.flags import add_connection_flags
 
 
 def cmd_monitor(args: argparse.Namespace) -> int:
@@ -18,8 +19,7 @@ def cmd_monitor(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("monitor", help=cmd_monitor.__doc__)
-    p.add_argument("--endpoint", default=os.environ.get("MICRON_ZENOH_CONNECT", "tcp/127.0.0.1:7447"))
-    p.add_argument("--ns", default=None, help="namespace (default MICRON_NAMESPACE or micron/rig0)")
+    add_connection_flags(p, ns=True)
     p.add_argument("--refresh-hz", type=float, default=4.0)
     p.add_argument("--seconds", type=float, default=0.0, help="quit after this long (0: until q or Ctrl-C)")
     p.set_defaults(func=cmd_monitor)

@@ -10,11 +10,12 @@ from pathlib import Path
 
 import protocol
 from orchestrator import report
-from orchestrator.launcher import Launcher
-from orchestrator.watch import collect_heartbeats, wait_for_services
+from orchestrator.cli.launcher import Launcher
+from orchestrator.cli.watch import collect_heartbeats, wait_for_services
 from protocol import keys as K
 from protocol import messages as m
 from services import zconfig
+from orchestrator.cli.flags import add_connection_flags
 
 def paper_row(scenario: str, threshold_um: float, rate_hz: float):
     """The paper's (mean, std, max µm, time s) for this setting, from the one Table I in report.py."""
@@ -105,7 +106,7 @@ class SessionRun:
 
 def running_orchestrator(endpoint: str) -> bool:
     """Is a service set already up on this endpoint (then the session uses it)?"""
-    from orchestrator.launcher import endpoint_port, wait_port
+    from orchestrator.cli.launcher import endpoint_port, wait_port
     if not wait_port(*endpoint_port(endpoint), timeout_s=0.3):
         return False
     return "orchestrator" in collect_heartbeats(endpoint, seconds=1.5, until={"orchestrator"})
@@ -177,7 +178,6 @@ def cmd_session(args: argparse.Namespace) -> int:
 
 
 def add_session_args(p: argparse.ArgumentParser) -> None:
-    import os
     p.add_argument("--scenario", choices=("clamped", "handheld", "manual", "phantom"), default="clamped")
     p.add_argument("--threshold-um", type=float, default=100.0)
     p.add_argument("--rate-hz", type=float, default=1.0, help="manual firing rate")
@@ -185,7 +185,7 @@ def add_session_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
     p.add_argument("--pattern", default=None, help="targets file (JSON or CSV, surface mm)")
     p.add_argument("--out", default=None, help="run folder (default runs/<time>-<scenario>-s<seed>)")
-    p.add_argument("--endpoint", default=os.environ.get("MICRON_ZENOH_CONNECT", "tcp/127.0.0.1:7447"))
+    add_connection_flags(p)
     p.add_argument("--timeout", type=float, default=1800.0, help="wall seconds before the session is aborted")
     p.add_argument("--quiet", action="store_true")
 

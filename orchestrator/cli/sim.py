@@ -25,7 +25,7 @@ def cmd_rate(args: argparse.Namespace) -> int:
     import zenoh
 
     import protocol
-    from orchestrator.launcher import Launcher, free_port
+    from orchestrator.cli.launcher import Launcher, free_port
     from protocol import keys as K
     from protocol import messages as m
     from services import zconfig

@@ -15,7 +15,7 @@ import protocol
 from protocol import keys as K
 from protocol import messages as m
 from services import zconfig
-from services.vision.geometry import project, triangulate
+from services.geometry.camera import project, triangulate
 
 
 class TruthWatch:

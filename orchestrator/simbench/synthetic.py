@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from services.vision.calibrate import tip_positions_mm
-from services.vision.geometry import look_at_camera, project
+from services.geometry.camera import look_at_camera, project
 
 TRUE_OFFSET_MM = np.array([-0.694, 0.115, 54.153])
 FOCAL_PX = 16700.0

@@ -73,8 +73,7 @@ class ControllerNode:
         node.subscribe("session/state", lambda s: self.core.set_phase(s.phase))
         node.liveliness_token("lockstep/controller")
         prefix = node.key("lockstep/")
-        node._declared.append(node.session.liveliness().declare_subscriber(
-            node.key("lockstep/*"), lambda s: self._token(s, prefix), history=True))
+        node.watch_liveliness("lockstep/*", lambda s: self._token(s, prefix))
 
     def _reset_world(self) -> None:
         """A new device clock (a simulator reset): nothing of the old run carries over."""

@@ -49,8 +49,7 @@ class DeviceNode:
         node.subscribe("sim/cmd/reset", self.on_reset)
         node.subscribe("sim/cmd/postop", self.on_postop)
         ns = node.key("lockstep/")
-        node._declared.append(node.session.liveliness().declare_subscriber(
-            node.key("lockstep/*"), self._on_token, history=True))
+        node.watch_liveliness("lockstep/*", self._on_token)
         self._ns_len = len(ns)
 
     # ------------------------------------------------------------ inputs

@@ -19,7 +19,7 @@ from collections import Counter
 import foxglove
 import zenoh
 
-from orchestrator import services as declared
+from protocol import graph
 from protocol import keys as K
 from protocol.codec import DecodeError
 from services.foxglove.bridge import Bridge, relayed_keys
@@ -66,7 +66,7 @@ class Listener(foxglove.ServerListener):
 class BridgeNode:
     def __init__(self, node: Node, args: argparse.Namespace):
         self.node, self.args = node, args
-        names = list(dict.fromkeys([s.name for s in declared.load()[1]] + list(K.SERVICES)))
+        names = graph.service_names()
         self.bridge = Bridge(node.ns, relayed_keys(names), camera_fps=args.camera_fps, json_hz=args.json_hz,
                              jpeg_quality=args.jpeg_quality)
         self.watchers: Counter = Counter()           # topic -> subscribed clients
@@ -82,8 +82,8 @@ class BridgeNode:
         if relay is None:
             return
         if self.watchers[topic] and topic not in self.subs:
-            self.subs[topic] = self.node.session.declare_subscriber(
-                topic, lambda s, rel=relay.rel: self.on_sample(rel, s))
+            self.subs[topic] = self.node.subscribe_raw(
+                relay.rel, lambda s, rel=relay.rel: self.on_sample(rel, s), keep=False)
         elif not self.watchers[topic] and topic in self.subs:
             self.subs.pop(topic).undeclare()
         self.node.stats["watched"] = sorted(self.subs)

@@ -97,7 +97,7 @@ def main(argv: list[str]) -> int:
             return
         node.inbox.put((k, RawSample(k, sample.payload.to_bytes(), recv_ns), handle))
 
-    node._declared.append(node.session.declare_subscriber(node.key("**"), on_sample))
+    node.subscribe_raw("**", on_sample)
 
     def on_idle() -> None:
         core.tick()

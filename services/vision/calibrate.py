@@ -22,7 +22,7 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
-from services.vision.geometry import dlt_projection, project
+from services.geometry.camera import dlt_projection, project
 
 L0_NOMINAL_MM = 54.0
 

@@ -13,7 +13,7 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from services.vision.geometry import camera_centre_mm, project, triangulate
+from services.geometry.camera import camera_centre_mm, project, triangulate
 
 BEAM_REASONS = ("ok", "not_found", "saturated", "low_contrast", "ambiguous")
 TIP_REASONS = ("ok", "not_found", "saturated")

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from protocol import messages as m
 from services.vision import detect
 from services.vision.calibrate import CalibrationResult, calibrate, tip_positions_mm
-from services.vision.geometry import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
+from services.geometry.camera import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
 from services.vision.reconstruct import beam_on_probe_ray_mm, fit_plane, plane_homography
 
 HISTORY_FRAMES = 30 * 120     # two minutes of frame pairs

@@ -154,8 +154,8 @@ class WebNode:
         for cam in CAMERAS:
             rel = f"device/camera/{cam}"
             if watching and cam not in self.cameras:
-                self.cameras[cam] = self.node.session.declare_subscriber(
-                    self.node.key(rel), lambda s, cam=cam: self.on_camera(cam, s))
+                self.cameras[cam] = self.node.subscribe_raw(
+                    rel, lambda s, cam=cam: self.on_camera(cam, s), keep=False)
             elif not watching and cam in self.cameras:
                 self.cameras.pop(cam).undeclare()
         self.node.stats["clients"] = event.value

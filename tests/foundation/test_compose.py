@@ -7,7 +7,7 @@ import subprocess
 import pytest
 import yaml
 
-from orchestrator import services as svc
+from protocol import graph as svc
 from tests.conftest import ROOT
 
 
@@ -19,6 +19,12 @@ def compose_config() -> dict:
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     return yaml.safe_load(out.stdout)
+
+
+def test_compose_is_generated_from_the_graph():
+    from protocol import composegen
+    assert (ROOT / "docker-compose.yml").read_text() == composegen.render(), \
+        "docker-compose.yml is stale: run python -m protocol.composegen"
 
 
 def test_compose_validates_and_matches_launcher():

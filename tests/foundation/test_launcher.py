@@ -10,7 +10,7 @@ import time
 import msgpack
 import zenoh
 
-from orchestrator import services as svc
+from protocol import graph as svc
 from services import zconfig
 from tests.conftest import ROOT
 

@@ -7,7 +7,7 @@ import time
 import pytest
 import zenoh
 
-from orchestrator import services as svc
+from protocol import graph as svc
 from services import zconfig
 from services.node import Node
 from tests.conftest import ROOT, service_logs
@@ -19,7 +19,8 @@ def test_no_service_code_names_truth_outside_the_allowed():
     offenders = []
     for path in list((ROOT / "services").rglob("*.py")) + list((ROOT / "orchestrator").rglob("*.py")):
         rel = path.relative_to(ROOT).as_posix()
-        if rel.startswith(("services/scoring/", "services/recorder/")):
+        # orchestrator/simbench/ is the simulator's bench floor (benches, truth checks), never a service
+        if rel.startswith(("services/scoring/", "services/recorder/", "orchestrator/simbench/")):
             continue
         text = path.read_text()
         if re.search(r"sim/truth|allow_truth\s*=\s*True", text):
@@ -43,7 +44,7 @@ def test_no_running_service_matches_a_truth_key(endpoint, launch, tmp_path):
     _, services = svc.load()
     names = [s.name for s in services if s.name not in ALLOWED]
     la = launch(only=names)
-    from orchestrator.watch import wait_for_services
+    from orchestrator.cli.watch import wait_for_services
     beats = wait_for_services(names, endpoint, timeout_s=45)
     assert set(names) <= set(beats), f"not alive: {set(names) - set(beats)}\n{service_logs(tmp_path)}"
     with zenoh.open(zconfig.client_config(endpoint)) as s:

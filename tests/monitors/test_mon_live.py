@@ -31,9 +31,9 @@ import jsonschema
 import psutil
 import pytest
 
-from orchestrator import services as svc
-from orchestrator.launcher import Launcher, free_port
-from orchestrator.watch import wait_for_services
+from protocol import graph as svc
+from orchestrator.cli.launcher import Launcher, free_port
+from orchestrator.cli.watch import wait_for_services
 from tests.conftest import ROOT
 
 pytestmark = pytest.mark.slow

@@ -16,8 +16,8 @@ import time
 import pytest
 
 import protocol
-from orchestrator.launcher import Launcher, free_port
-from orchestrator.watch import wait_for_services
+from orchestrator.cli.launcher import Launcher, free_port
+from orchestrator.cli.watch import wait_for_services
 from protocol import keys as K
 from protocol import messages as m
 from services import zconfig
@@ -113,7 +113,7 @@ def test_a_second_client_is_told_the_rig_is_busy_and_aborts_nothing(rig):
     """`micron session` against a service set already running a session: it says so at once and
     starts nothing; its timeout must not abort the other session (it used to follow the other
     session's progress and, on its own timeout, send an abort that hit it)."""
-    from orchestrator.session_cli import SessionRun
+    from orchestrator.cli.session import SessionRun
     session, watch, base, ep = rig
     out = str(base / "run-first")
     pattern = short_pattern(base / "targets.json")

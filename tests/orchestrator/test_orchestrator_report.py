@@ -156,7 +156,7 @@ def test_table1_aggregates_trials_and_draws_fig8(tmp_path):
 
 
 def test_bench_resume_keeps_only_completed_valid_runs(tmp_path):
-    from orchestrator.bench_cli import _completed
+    from orchestrator.cli.bench import _completed
     res = _trial()
     run = tmp_path / "clamped-50um-1hz-s1"
     run.mkdir()

@@ -16,7 +16,7 @@ from tests.recorder.rec_helpers import NS, T0_NS, heartbeat, key, pose, state
 
 
 def _wait_recorder(endpoint, tmp_path):
-    from orchestrator.watch import wait_for_services
+    from orchestrator.cli.watch import wait_for_services
     beats = wait_for_services(["recorder"], endpoint, timeout_s=30)
     assert "recorder" in beats, service_logs(tmp_path)
 

@@ -117,7 +117,7 @@ def test_device_node_serves_a_replay(endpoint, launch, tmp_path):
     import zenoh
 
     import protocol
-    from orchestrator.launcher import micron_argv
+    from orchestrator.cli.launcher import micron_argv
     from services import zconfig
     from tests.conftest import ROOT
 

@@ -6,7 +6,7 @@ import os
 
 import protocol
 import pytest
-from orchestrator.launcher import free_port
+from orchestrator.cli.launcher import free_port
 from protocol import messages as m
 from services.recorder import reading
 from services.scoring import tracker_check as evaluate

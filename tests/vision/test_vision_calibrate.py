@@ -5,8 +5,8 @@ import pytest
 
 from services.vision.calibrate import (CalibrationResult, calibrate, offset_to_angles, tip_positions_mm,
                                        tool_offset_mm)
-from services.vision.geometry import dlt_projection, reprojection_errors, triangulate
-from services.vision.synthetic import calibration_data
+from services.geometry.camera import dlt_projection, reprojection_errors, triangulate
+from orchestrator.simbench.synthetic import calibration_data
 
 TOL_UM = 20.0
 
@@ -78,7 +78,7 @@ def test_robust_gate_drops_failed_detections():
 
 
 def _proj(M, d):
-    from services.vision.geometry import project
+    from services.geometry.camera import project
     return project(M, d.tip_true_mm)
 
 

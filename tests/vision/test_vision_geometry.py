@@ -1,9 +1,9 @@
 import numpy as np
 import pytest
 
-from services.vision.geometry import (camera_centre_mm, dlt_projection, project, reprojection_errors,
+from services.geometry.camera import (camera_centre_mm, dlt_projection, project, reprojection_errors,
                                       triangulate)
-from services.vision.synthetic import stereo_rig
+from orchestrator.simbench.synthetic import stereo_rig
 
 
 def _volume_points(rng, n):

@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 pytest.importorskip("hardware_sim.world")
 
 import protocol  # noqa: E402
-from orchestrator import cli  # noqa: E402
+from orchestrator.cli import main as cli  # noqa: E402
 from protocol import messages as m  # noqa: E402
 from services.recorder import reading  # noqa: E402
 from services.recorder.mcap_writer import SessionRecorder  # noqa: E402
@@ -35,7 +35,7 @@ TREAT_FRAMES = 10                     # then a smooth sweep, calibrated, the bea
 @pytest.fixture(scope="module")
 def samples():
     from hardware_sim.world import World
-    from services.vision.simdata import scan
+    from orchestrator.simbench.simdata import scan
     w = World.from_scenario("clamped", seed=1)
     out = list(scan(CAL_FRAMES, seed=1, world=w))
     out += list(scan(TREAT_FRAMES, seed=2, world=w, path="sweep", sweep_period=60, settle_ticks=20))

@@ -1,4 +1,4 @@
-"""`micron inspect` and `micron replay`: thin verbs over services.recorder.info and .player."""
+"""`micron replay`: republish a recording with its timing (services.recorder.player)."""
 from __future__ import annotations
 
 import argparse
@@ -7,21 +7,7 @@ import signal
 import sys
 import threading
 
-
-def cmd_inspect(args: argparse.Namespace) -> int:
-    """Duration, start, end, size, and per key the count, rate and schema of a recording."""
-    from services.recorder import info
-
-    try:
-        data = info.inspect_file(args.file)
-    except FileNotFoundError:
-        print(f"inspect: no such file {args.file}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # not an MCAP file at all
-        print(f"inspect: cannot read {args.file}: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 2
-    print(info.format_json(data) if args.json else info.format_info(data))
-    return 0
+from orchestrator.cli.flags import add_connection_flags
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -72,11 +58,6 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    i = sub.add_parser("inspect", help=cmd_inspect.__doc__)
-    i.add_argument("file")
-    i.add_argument("--json", action="store_true", help="machine-readable output")
-    i.set_defaults(func=cmd_inspect)
-
     r = sub.add_parser("replay", help=cmd_replay.__doc__)
     r.add_argument("file")
     r.add_argument("--rate", type=float, default=1.0, help="playback speed (2: twice as fast)")
@@ -90,6 +71,6 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also replay command keys (**/cmd/**: goals, laser fire, enable, resets); "
                         "left out by default, they would drive a live rig")
     r.add_argument("--ns", default=None, help="publish under this namespace instead of the recorded one")
-    r.add_argument("--endpoint", default=os.environ.get("MICRON_ZENOH_CONNECT", "tcp/127.0.0.1:7447"))
+    add_connection_flags(r)
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_replay)

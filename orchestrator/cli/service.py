@@ -1,0 +1,24 @@
+"""`micron service NAME`: one service of the graph (configs/services.yaml) in the foreground."""
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+
+from protocol import graph
+
+
+def cmd_service(args: argparse.Namespace) -> int:
+    """Run one declared service in this process (what compose and the launcher call)."""
+    decl = graph.find(args.name)
+    code = decl.main()(args.rest)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code or 0)  # zenoh's runtime threads must not keep the process alive
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    s = sub.add_parser("service", help=cmd_service.__doc__)
+    s.add_argument("name")
+    s.add_argument("rest", nargs=argparse.REMAINDER)
+    s.set_defaults(func=cmd_service)
