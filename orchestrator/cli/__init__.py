@@ -1,4 +1,4 @@
 """The `micron` command: one module per verb, sharing the connection flags of flags.py."""
-from orchestrator.cli.main import main
+from orchestrator.cli.app import main
 
 __all__ = ["main"]

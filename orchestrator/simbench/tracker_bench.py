@@ -43,7 +43,7 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     cv2.setNumThreads(a.threads)
     from services.tracker.tracker import Tracker
-    from services.vision.reconstruct import plane_from_normal_point, plane_homography
+    from services.geometry.plane import plane_from_normal_point, plane_homography
 
     print(f"rendering {a.frames} phantom frames (seed {a.seed}) ...", flush=True)
     frames, M_l, M_r = render(a.seed, a.frames)

@@ -127,7 +127,7 @@ def offline(seed: int, duration_s: float, plan_at_s: float, fire_every_s: float,
     from hardware_sim.world import World
     from orchestrator.patterns import paper_pattern, plane_frame
     from services.tracker.tracker import Tracker
-    from services.vision.reconstruct import fit_plane, plane_homography
+    from services.geometry.plane import fit_plane, plane_homography
 
     w = World.from_scenario(scenario, seed=seed)
     tr0 = w.truth()

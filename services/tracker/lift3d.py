@@ -18,23 +18,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
-
-def apply_homography(H: np.ndarray, pts_px: np.ndarray) -> np.ndarray:
-    """eq. 6: left px (N, 2) -> right px (N, 2) through H."""
-    x = np.asarray(pts_px, np.float64).reshape(-1, 2)
-    h = x @ np.asarray(H, np.float64)[:, :2].T + np.asarray(H, np.float64)[:, 2]
-    return h[:, :2] / h[:, 2:3]
-
-
-def triangulate(M_left: np.ndarray, M_right: np.ndarray, pl_px: np.ndarray, pr_px: np.ndarray) -> np.ndarray:
-    """eq. 7: ASAP points (N, 3) from left/right pixel correspondences (linear triangulation)."""
-    X = cv2.triangulatePoints(np.asarray(M_left, np.float64), np.asarray(M_right, np.float64),
-                              np.asarray(pl_px, np.float64).reshape(-1, 2).T,
-                              np.asarray(pr_px, np.float64).reshape(-1, 2).T)
-    return (X[:3] / X[3]).T
+from services.geometry.camera import triangulate      # eq. 7
+from services.geometry.plane import apply_homography   # eq. 6
 
 
 def kabsch(P_from: np.ndarray, P_to: np.ndarray) -> np.ndarray:

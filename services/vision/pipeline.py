@@ -15,7 +15,8 @@ from protocol import messages as m
 from services.vision import detect
 from services.vision.calibrate import CalibrationResult, calibrate, tip_positions_mm
 from services.geometry.camera import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
-from services.vision.reconstruct import beam_on_probe_ray_mm, fit_plane, plane_homography
+from services.geometry.plane import fit_plane, plane_homography
+from services.vision.reconstruct import beam_on_probe_ray_mm
 
 HISTORY_FRAMES = 30 * 120     # two minutes of frame pairs
 L0_NOMINAL_MM = 54.0          # conventions.md: nominal tool length, zero bend

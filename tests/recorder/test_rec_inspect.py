@@ -4,7 +4,7 @@ from __future__ import annotations
 import json
 import re
 
-from orchestrator.cli import main as cli
+import orchestrator.cli.app as cli
 from services.recorder import info as rinfo
 from tests.recorder.rec_helpers import NS, T0_NS, heartbeat, key, pose, state, write_timed
 

@@ -13,7 +13,7 @@ import numpy as np
 
 from hardware_sim.geometry import ray_sphere_batch
 from hardware_sim.world import World
-from services.vision.reconstruct import fit_plane, plane_homography
+from services.geometry.plane import fit_plane, plane_homography
 
 VESSEL_RED_MAX = 0.60
 

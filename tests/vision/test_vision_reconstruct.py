@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from services.geometry.camera import project, triangulate
-from services.vision.reconstruct import (Plane, apply_homography, fit_plane, pixels_to_plane_mm,
-                                         plane_from_normal_point, plane_homography)
+from services.geometry.plane import (Plane, apply_homography, fit_plane, pixels_to_plane_mm, plane_from_normal_point,
+                                     plane_homography)
 from orchestrator.simbench.synthetic import stereo_rig
 
 

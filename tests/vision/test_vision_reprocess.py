@@ -18,7 +18,7 @@ from scipy.spatial.transform import Rotation
 pytest.importorskip("hardware_sim.world")
 
 import protocol  # noqa: E402
-from orchestrator.cli import main as cli  # noqa: E402
+import orchestrator.cli.app as cli  # noqa: E402
 from protocol import messages as m  # noqa: E402
 from services.recorder import reading  # noqa: E402
 from services.recorder.mcap_writer import SessionRecorder  # noqa: E402
@@ -94,7 +94,7 @@ class _NodeView:
 def _record(path, samples, lag: int = 0, second_run: int = 0):
     from services.tracker.node import TrackerNode
     from services.vision.node import VisionNode
-    from services.vision.reconstruct import fit_plane, plane_homography
+    from services.geometry.plane import fit_plane, plane_homography
 
     with SessionRecorder(path, metadata={"namespace": NS}) as rec:
         bus = _Bus(rec)
