@@ -11,7 +11,9 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-NOMINAL_OFFSET_MM = np.array([0.0, 0.0, 54.0])
+from protocol.rig import NOMINAL_TIP_OFFSET_MM
+
+NOMINAL_OFFSET_MM = np.array(NOMINAL_TIP_OFFSET_MM)
 
 
 @dataclass

@@ -13,6 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from protocol.rig import NOMINAL_L0_MM
+
 from services.vision.calibrate import tip_positions_mm
 from services.geometry.camera import look_at_camera, project
 
@@ -97,7 +99,7 @@ def calibration_data(seed: int, n: int = 300, detect_noise_px: float = 0.5,
             R_true[i] = (align * Rotation.from_matrix(R0)).as_matrix()
     p_true = tips - np.einsum("nij,j->ni", R_true, offset_true_mm)
     p_meas = p_true + rng.normal(0.0, asap_noise_mm, (n, 3))
-    rot_noise = Rotation.from_rotvec(rng.normal(0.0, asap_noise_mm / 54.0, (n, 3)))
+    rot_noise = Rotation.from_rotvec(rng.normal(0.0, asap_noise_mm / NOMINAL_L0_MM, (n, 3)))
     R_meas = (rot_noise * Rotation.from_matrix(R_true)).as_matrix()
     xl = project(M_l, tips) + rng.normal(0.0, detect_noise_px, (n, 2))
     xr = project(M_r, tips) + rng.normal(0.0, detect_noise_px, (n, 2))

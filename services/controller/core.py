@@ -29,6 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from protocol.rig import NOMINAL_TIP_OFFSET_MM
+
 from . import interlock as il
 from .kalman import BeamEstimator
 from .servo import (
@@ -68,7 +70,7 @@ DEFAULT_CONFIG: dict = {
     "kalman_gate_chi2": 16.0,  # innovation gate (None: off)
     "kalman_gate_resets_after": 3,  # this many gated frames in a row re-initialise the bias
     "pose_history_s": 0.5,  # geometric predictions kept for late vision results
-    "offset_mm": (0.0, 0.0, 54.0),  # nominal tool offset until set_calibration (conventions.md)
+    "offset_mm": NOMINAL_TIP_OFFSET_MM,  # until set_calibration
 }
 
 TREAT_PHASE = il.TREAT_PHASE
@@ -117,7 +119,7 @@ class GoalCommand:
     tip_mm: np.ndarray
     rcm_mm: np.ndarray
     offset_mm: np.ndarray  # the calibrated offset the device should use to place the tip
-    mode: str  # "hold", "trajectory", "eq12", "servo", "firing" (held still while the pulse runs), "done"
+    mode: str  # "hold", "trajectory", "eq12", "servo", "firing" (held still while the pulse runs), "paused", "done"
 
 
 @dataclass(frozen=True)
@@ -235,6 +237,7 @@ class Controller:
         # program
         self._program = None
         self._program_start: int | None = None
+        self._paused_ns: int | None = None   # device stamp the running program was paused at
         self._done = False
         self._fault: str | None = None
         self._goal_tip: np.ndarray | None = None
@@ -329,6 +332,7 @@ class Controller:
             raise TypeError(f"unknown program {type(program).__name__}; expected Hold, Trajectory or Treat")
         self._program = program
         self._program_start = stamp_ns
+        self._paused_ns = None
         self._done = False
         self._fault = None
         self._prev_e = None
@@ -345,8 +349,25 @@ class Controller:
             self._trigger.start(stamp_ns)
             self._idx = 0
 
+    def pause(self, stamp_ns: int) -> None:
+        """Hold the running program where it is: the goal stays, nothing fires, its clock stops."""
+        if self._program is not None and self._paused_ns is None:
+            self._paused_ns = int(stamp_ns)
+
+    def resume(self, stamp_ns: int) -> None:
+        """Go on from where the pause held: a trajectory's time restarts where it stopped."""
+        if self._paused_ns is not None:
+            if self._program_start is not None:
+                self._program_start += int(stamp_ns) - self._paused_ns
+            self._paused_ns = None
+
+    @property
+    def paused(self) -> bool:
+        return self._paused_ns is not None
+
     def stop_program(self) -> None:
         """Back to idle: no goals, no firing."""
+        self._paused_ns = None
         self._program = None
         self._trigger = None
         self._pending = None
@@ -539,6 +560,9 @@ class Controller:
         if prog is None:
             self._goal_mode = None
             return TickOutput(None, None)
+        if self._paused_ns is not None:
+            self._err_um = None
+            return self._hold_goal(stamp_ns, "paused", getattr(prog, "rcm_mm", None))
         if isinstance(prog, Hold):
             if np.linalg.norm(tip - prog.tip_mm) <= self.config["hold_reached_mm"]:
                 self._done = True

@@ -22,9 +22,8 @@ from pathlib import Path
 import numpy as np
 from scipy.optimize import minimize
 
+from protocol.rig import NOMINAL_L0_MM as L0_NOMINAL_MM
 from services.geometry.camera import dlt_projection, project
-
-L0_NOMINAL_MM = 54.0
 
 
 def rot_x(theta_rad: float) -> np.ndarray:

@@ -13,13 +13,12 @@ from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
 from services.vision import detect
-from services.vision.calibrate import CalibrationResult, calibrate, tip_positions_mm
+from services.vision.calibrate import L0_NOMINAL_MM, CalibrationResult, calibrate, tip_positions_mm
 from services.geometry.camera import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
 from services.geometry.plane import fit_plane, plane_homography
 from services.vision.reconstruct import beam_on_probe_ray_mm
 
 HISTORY_FRAMES = 30 * 120     # two minutes of frame pairs
-L0_NOMINAL_MM = 54.0          # conventions.md: nominal tool length, zero bend
 PLANE_RANSAC_MM = 0.05        # inlier distance for the plane fit: a few times the beam's 3D noise
 POSE_MEAN_HALF_NS = 10_000_000  # calibration and reconstruction use the ASAP mean over +-10 ms of a trigger
 
