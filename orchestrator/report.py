@@ -28,7 +28,8 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 
 from orchestrator.errors import ResultError
-from services.scoring.image import ImageScore, score_truth
+from protocol import messages as m
+from protocol.summary import summarize
 
 SCHEMA = "micron.result"
 SCHEMA_VERSION = 1
@@ -127,6 +128,15 @@ def _point(row: np.ndarray) -> list[float] | None:
     return None if not np.all(np.isfinite(row)) else [float(v) for v in row]
 
 
+def _errors(a: Any, n: int, what: str) -> np.ndarray:
+    if a is None:
+        return np.full(n, np.nan)
+    e = np.array([np.nan if v is None else float(v) for v in a], dtype=float)
+    if e.shape != (n,):
+        raise ResultError(f"{what} must have one entry per target ({n}, None or NaN when none), got {e.shape}")
+    return e
+
+
 def build_result(
     *,
     scenario: str,
@@ -137,29 +147,29 @@ def build_result(
     targets_uv_mm: Sequence[Sequence[float]] | np.ndarray,
     burns_mm: Sequence[Sequence[float]] | np.ndarray | None,
     burns_uv_mm: Sequence[Sequence[float]] | np.ndarray | None,
+    errors_um: Sequence[float | None] | np.ndarray | None,
     time_s: float,
-    image_score: ImageScore | None = None,
+    image_errors_um: Sequence[float | None] | np.ndarray | None = None,
     refusals: Mapping[str, int] | None = None,
     versions: Mapping[str, str] | None = None,
     setting: str | None = None,
     extra: Mapping[str, Any] | None = None,
 ) -> dict[str, Any]:
-    """One trial's result.json dict. Burns are given per target (row i is target i's burn; a NaN row
-    for a target that was not burnt); errors and summaries are computed here, from the true burns
-    (`score_truth`) and, if given, from the image analysis. The result is validated before return."""
+    """One trial's result.json dict. Rows are per target (row i is target i; a NaN row or a None
+    error for a target that was not burnt, or whose burn the image did not show). The errors are the
+    scorer's (the scoring service's, from truth and from the post-operative image); the summaries
+    are computed here from them. `image_errors_um` None: no image was scored (image_summary null).
+    The result is validated before return."""
     uv = np.asarray(targets_uv_mm, dtype=float)
     n = len(uv)
     t_mm = _rows(targets_mm, 3, n, "targets_mm")
     b_mm = _rows(burns_mm, 3, n, "burns_mm")
     b_uv = _rows(burns_uv_mm, 2, n, "burns_uv_mm")
-    truth = score_truth(uv, [None if not np.all(np.isfinite(b)) else b for b in b_uv])
-    image_err = np.full(n, np.nan)
+    err = _errors(errors_um, n, "errors_um")
+    image_err = _errors(image_errors_um, n, "image_errors_um")
     image_summary = None
-    if image_score is not None:
-        if len(image_score.errors_um) != n:
-            raise ResultError(f"image_score has {len(image_score.errors_um)} targets, the session {n}")
-        image_err = np.asarray(image_score.errors_um, dtype=float)
-        image_summary = {**image_score.summary.as_dict(), "time_s": float(time_s)}
+    if image_errors_um is not None:
+        image_summary = {**summarize(image_err).as_dict(), "time_s": float(time_s)}
     targets = [
         {
             "id": i,
@@ -167,7 +177,7 @@ def build_result(
             "target_uv_mm": _point(uv[i]),
             "burn_mm": _point(b_mm[i]),
             "burn_uv_mm": _point(b_uv[i]),
-            "error_um": _num(truth.errors_um[i]),
+            "error_um": _num(err[i]),
             "image_error_um": _num(image_err[i]),
         }
         for i in range(n)
@@ -179,7 +189,7 @@ def build_result(
         "seed": int(seed),
         "threshold_um": _num(threshold_um),
         "rate_hz": _num(rate_hz),
-        "summary": {**truth.summary.as_dict(), "time_s": float(time_s)},
+        "summary": {**summarize(err).as_dict(), "time_s": float(time_s)},
         "image_summary": image_summary,
         "targets": targets,
         "refusals": {str(k): int(v) for k, v in (refusals or {}).items()},
@@ -191,6 +201,36 @@ def build_result(
             raise ResultError(f"extra key {k!r} would overwrite a result field")
         result[k] = v
     validate_result(result)
+    return result
+
+
+def result_from_session(report: Mapping[str, Any], plan: m.Plan, score: m.Score | None) -> dict[str, Any]:
+    """result.json of a finished session: its plan, its treatment (report["treat"]) and, if a scoring
+    service scored it, the score. Without a score no burn has a measured error: `summary.burnt` is
+    then 0 and `treat.burns` says how many shots the device fired."""
+    treat = report["treat"]
+    n = len(plan.targets)
+    burns_mm, burns_uv, errors, image_errors = np.full((n, 3), np.nan), np.full((n, 2), np.nan), [None] * n, None
+    if score is not None:
+        by_id = {t.target_id: t for t in score.targets}
+        image_errors = [None] * n if score.image_summary else None
+        for i, t in enumerate(plan.targets):
+            ts = by_id.get(t.target_id)
+            if ts is None:
+                continue
+            if ts.burnt:
+                burns_mm[i], burns_uv[i], errors[i] = ts.burn_mm, ts.burn_uv_mm, ts.error_um
+            if image_errors is not None and ts.image_error_um >= 0:
+                image_errors[i] = ts.image_error_um
+    extra = {k: v for k, v in report.items() if k not in ("scenario", "seed", "threshold_um", "rate_hz", "versions")}
+    if score is not None:
+        extra["postop_png"] = score.postop_png
+    result = build_result(
+        scenario=report["scenario"], seed=report["seed"], threshold_um=report["threshold_um"] or None,
+        rate_hz=report["rate_hz"] or None, targets_mm=[t.p_mm for t in plan.targets],
+        targets_uv_mm=[t.uv_mm for t in plan.targets], burns_mm=burns_mm, burns_uv_mm=burns_uv, errors_um=errors,
+        time_s=treat["time_s"], image_errors_um=image_errors, refusals=treat["refusals"],
+        versions=report.get("versions"), extra=extra)
     return result
 
 

@@ -260,10 +260,11 @@ class Zone(Message):
 
 @dataclass
 class ControllerProgram(Message):
-    """What the controller runs next: hold, a trajectory, treat a plan, or stop."""
+    """What the controller runs next: hold, a trajectory, treat a plan, or stop; or `pause` (hold the
+    running program where it is, fire nothing) and `resume` (go on with it)."""
     SCHEMA = "micron.ControllerProgram"
     program_id: int = F("int")
-    kind: str = F("str", choices=("hold", "trajectory", "treat", "stop"))
+    kind: str = F("str", choices=("hold", "trajectory", "treat", "stop", "pause", "resume"))
     waypoints: list = F("list", item=F("msg", msg=Waypoint).metadata["spec"])
     targets_mm: np.ndarray = A((None, 3), unit="mm")
     target_ids: np.ndarray = A((None,), dtype="int64")

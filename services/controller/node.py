@@ -249,6 +249,11 @@ class ControllerNode:
 
     def start(self, msg: m.ControllerProgram, stamp_ns: int) -> None:
         self.queued.popleft()
+        if msg.kind in ("pause", "resume"):
+            # acts on the running program, which stays this state's program (its id, its progress)
+            (self.core.pause if msg.kind == "pause" else self.core.resume)(stamp_ns)
+            self.publish_state(force=True)
+            return
         self.program_msg = msg
         if msg.calibration_id >= 0:
             self.core.set_calibration(self.calibrations[msg.calibration_id].tip_offset_mm)

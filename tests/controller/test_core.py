@@ -294,3 +294,35 @@ def test_same_events_same_outputs():
         loop.run(2.0)
         runs.append([(t, tid, pt.tolist()) for t, tid, pt, _ in loop.burns])
     assert runs[0] == runs[1] and len(runs[0]) == 3
+
+
+def test_pause_holds_the_trajectory_and_resume_goes_on_from_there():
+    c = Controller()
+    wps = [(0.0, (0, 0, 3), (0, 0, 20)), (1.0, (2, 0, 3), (0, 0, 20))]
+    c.start_program(Trajectory(waypoints=wps), 0)
+    p, R = pose_from_goal([0, 0, 3], [0, 0, 20], c.offset_mm)
+    np.testing.assert_allclose(c.on_pose(250 * MS, p, R).goal.tip_mm, [0.5, 0, 3])
+    c.pause(250 * MS)
+    for t_ms in (300, 600, 2_000):                      # held where it was, and never done
+        out = c.on_pose(t_ms * MS, p, R)
+        assert out.goal.mode == "paused" and out.fire is None and not c.program_done
+        np.testing.assert_allclose(out.goal.tip_mm, [0.5, 0, 3])
+    c.resume(2_000 * MS)
+    np.testing.assert_allclose(c.on_pose(2_250 * MS, p, R).goal.tip_mm, [1.0, 0, 3])   # 0.5 s of motion
+    c.on_pose(2_760 * MS, p, R)
+    assert c.program_done
+
+
+def test_pause_holds_a_treatment_and_fires_nothing():
+    ctrl, loop, targets = make_treat_loop(50.0, toy=ToyConfig(seed=9), n_targets=2)
+    p, R = loop.true_pose()
+    ctrl.on_pose(loop.t_ns, p, R)
+    held = ctrl._goal_tip.copy()
+    ctrl.pause(loop.t_ns)
+    for k in range(1, 400):                             # 0.4 s: a whole servo's worth of ticks
+        out = ctrl.on_pose(loop.t_ns + k * MS, p, R)
+        assert out.fire is None and out.goal.mode == "paused"
+        np.testing.assert_allclose(out.goal.tip_mm, held)
+    assert ctrl.state().burns_done == 0 and ctrl.paused
+    ctrl.resume(loop.t_ns + 400 * MS)
+    assert not ctrl.paused and ctrl.on_pose(loop.t_ns + 401 * MS, p, R).goal.mode != "paused"

@@ -19,17 +19,19 @@ from orchestrator.report import (
     validate_result,
     write_result,
 )
-from services.scoring.image import score_image
+from services.scoring.image import score_image, score_truth
 from tests.scoring.scoring_synth import MAPPING, render
 
 UV = paper_pattern().targets_uv_mm
 PLANE = dict(plane_point_mm=[0.1, -0.2, 0.05], plane_normal=[0.02, -0.01, 1.0], axis_u=[1.0, 0.0, 0.0])
 
 
-def _trial(scenario="clamped", threshold_um=50.0, rate_hz=None, error_mm=0.03, time_s=24.0, seed=0, **kw):
+def _trial(scenario="clamped", threshold_um=50.0, rate_hz=None, error_mm=0.03, time_s=24.0, seed=0,
+           image_score=None, **kw):
     rng = np.random.default_rng(seed)
     burns_uv = UV + rng.normal(0, error_mm, UV.shape)
     burns_uv[3] = np.nan  # one target not burnt
+    errors = score_truth(UV, [None if np.isnan(b).any() else b for b in burns_uv]).errors_um
     return build_result(
         scenario=scenario,
         seed=seed,
@@ -39,6 +41,8 @@ def _trial(scenario="clamped", threshold_um=50.0, rate_hz=None, error_mm=0.03, t
         targets_uv_mm=UV,
         burns_mm=place_on_plane(np.nan_to_num(burns_uv), **PLANE) + np.where(np.isnan(burns_uv[:, :1]), np.nan, 0),
         burns_uv_mm=burns_uv,
+        errors_um=errors,
+        image_errors_um=None if image_score is None else image_score.errors_um,
         time_s=time_s,
         refusals={"beam_not_seen": 4, "error_above_threshold": 17},
         versions={"hardware_sim": "0.1.0"},

@@ -1,0 +1,365 @@
+"""The session as a core: calibrate → reconstruct → plan → treat → report, driven by the phase
+machine's actions through a small I/O interface, with no Zenoh in sight.
+
+`SessionIO` is everything a session does to the world: publish a message (a controller program, the
+plan, the laser's permission, a simulator reset), ask vision, wait until an input satisfies a
+condition, and ask whether a service is alive. The node (orchestrator/node.py) fills it with Zenoh
+and feeds the inputs (`on_*`); tests fill it with a script.
+
+Every transition's actions are carried out by `act`: a pause withdraws the laser's permission and
+holds the controller's program where it is (`hold_motion`), a resume continues it (`resume_motion`)
+and, in treatment, permits the laser again. Waits are by device stamps, so the same sequence runs in
+real time and in lockstep.
+"""
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+from typing import Callable, Protocol
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+import protocol
+from orchestrator import motion, patterns, phases
+from orchestrator import report as rep
+from orchestrator.errors import OrchestratorError, ResultError
+from orchestrator.phases import PhaseMachine
+from protocol import messages as m
+from protocol.rig import NOMINAL_TIP_OFFSET_MM
+
+log = logging.getLogger("micron.orchestrator")
+
+
+class Aborted(Exception):
+    pass
+
+
+class SessionError(OrchestratorError):
+    pass
+
+
+class _Finished(Exception):
+    """A session asked to stop after a phase (`until`) has reached it."""
+
+
+class SessionIO(Protocol):
+    def publish(self, rel: str, msg: protocol.Message) -> None:
+        """Put `msg` on the key `rel` (below the namespace)."""
+
+    def ask_vision(self, request: m.VisionRequest) -> m.VisionReply:
+        """Vision's reply to a request; raises SessionError when it fails or nobody answers."""
+
+    def wait(self, until: Callable[[], bool], what: str, timeout_s: float) -> None:
+        """Feed inputs to the session until `until()` holds; raise Aborted on an abort or a stop,
+        SessionError on the timeout (wall seconds)."""
+
+    def alive(self, service: str) -> bool:
+        """Whether `service` has beaten its heart within the last few seconds."""
+
+    def state_changed(self) -> None:
+        """The phase moved on: tell the monitors (session/state)."""
+
+
+class Session:
+    """One orchestrator's sessions, one after the other. Inputs arrive through `on_*`; `run` carries
+    one session out; `command` takes the operator's pause, resume and abort while it runs."""
+
+    def __init__(self, io: SessionIO, config: dict):
+        self.io, self.cfg = io, config
+        self.phases = PhaseMachine()
+        self.cmd: m.SessionCommand | None = None
+        self.device: m.DeviceStatus | None = None
+        self.ctrl: m.ControllerState | None = None
+        self.pose: m.AsapPose | None = None
+        self.score: m.Score | None = None
+        self.laser: list[m.LaserEvent] = []
+        self.program_id = 0
+        self.plan_id = 0
+        self.detail = ""
+        self.treat_counts = (0, 0)   # (planned, burnt) of this session's treatment, kept after it ends
+        self.abort_requested = False
+        self.offset_mm = np.array(NOMINAL_TIP_OFFSET_MM)
+
+    # ------------------------------------------------------------ inputs
+    def on_device(self, st: m.DeviceStatus) -> None:
+        self.device = st
+
+    def on_controller(self, st: m.ControllerState) -> None:
+        self.ctrl = st
+
+    def on_pose(self, pose: m.AsapPose) -> None:
+        self.pose = pose
+
+    def on_laser(self, ev: m.LaserEvent) -> None:
+        self.laser.append(ev)
+
+    def on_score(self, score: m.Score) -> None:
+        self.score = score
+
+    @property
+    def running(self) -> bool:
+        return self.cmd is not None and self.phases.phase not in ("idle", "done", "aborted")
+
+    # ------------------------------------------------------------ operator commands (while running)
+    def command(self, cmd: m.SessionCommand) -> None:
+        """Pause, resume or abort; raises OrchestratorError (CommandRefused) when the phase refuses."""
+        if cmd.command == "abort":
+            self.abort_requested = True
+            self.disable_laser("abort command")
+        elif cmd.command in ("pause", "resume"):
+            self.act(self.phases.handle(cmd.command).actions)
+        else:
+            raise OrchestratorError(f"a session is already running (phase {self.phases.phase})")
+
+    def act(self, actions) -> None:
+        """Carry out a transition's actions that concern the world now; the work actions (run the
+        calibration, plan, write the report) are the sequence in `run` itself."""
+        for action in actions:
+            if action == phases.DISABLE_LASER:
+                self.disable_laser(self.phases.phase.value)
+            elif action == phases.HOLD_MOTION:
+                self.send_program("pause")
+            elif action == phases.RESUME_MOTION:
+                self.send_program("resume")
+            elif action == phases.ARM_LASER and self.phases.phase == "treat":
+                self.permit_laser("resume")
+
+    def permit_laser(self, why: str) -> None:
+        """The session's permission to arm: the device arms only with it and the controller's request."""
+        self.io.publish("device/cmd/enable", m.DeviceEnable(stamp_ns=self.pose.stamp_ns if self.pose else 0,
+                                                           enabled=True, laser_armed=True,
+                                                           source=f"orchestrator: {why}"))
+
+    def disable_laser(self, why: str) -> None:
+        stamp = self.pose.stamp_ns if self.pose else 0
+        self.io.publish("device/cmd/enable", m.DeviceEnable(stamp_ns=stamp, enabled=False, laser_armed=False,
+                                                           source=f"orchestrator: {why}"))
+
+    def wait(self, until, what: str, timeout_s: float = 600.0) -> None:
+        """Until `until()` holds; an abort ends the wait (Aborted)."""
+        self.io.wait(lambda: self.abort_requested or until(), what, timeout_s)
+        if self.abort_requested and not until():
+            raise Aborted(f"aborted while waiting for {what}")
+
+    # ------------------------------------------------------------ the session
+    def run(self, cmd: m.SessionCommand) -> str:
+        """One whole session; returns "done" or "aborted". Writes session.json and result.json."""
+        self.cmd, self.score, self.abort_requested, self.detail = cmd, None, False, ""
+        self.treat_counts = (0, 0)
+        self.laser.clear()
+        self.phases = PhaseMachine()
+        out = Path(cmd.out_dir)
+        out.mkdir(parents=True, exist_ok=True)
+        for stale in ("result.json", "session.json", "score.json"):
+            (out / stale).unlink(missing_ok=True)
+        report: dict = {"scenario": cmd.scenario, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
+                        "rate_hz": cmd.rate_hz, "versions": rep.default_versions()}
+        plan = None
+        try:
+            self.transition("start")
+            self.reset_world(cmd)
+            report["calibration"] = self.calibrate(out)
+            report["plane"] = self.reconstruct()
+            if cmd.until == "reconstruct":
+                self.send_program("stop")
+                raise _Finished()
+            self.transition("complete")
+            plan = self.make_plan(cmd)
+            report["plan"] = {"plan_id": plan.plan_id, "targets": len(plan.targets)}
+            self.transition("complete")
+            report["treat"] = self.treat(cmd, plan)
+            self.transition("complete")
+            self.finish(report, plan, out)
+            self.transition("complete")
+            code = "done"
+        except _Finished:
+            self.disable_laser("calibration run finished")
+            while self.phases.phase not in ("done", "aborted"):
+                self.phases.handle("complete")  # the phases asked for are done; the rest are skipped
+            code = "done"
+        except (Aborted, SessionError, OrchestratorError, protocol.DecodeError) as exc:
+            self.disable_laser(str(exc))
+            self.send_program("stop")
+            self.detail = str(exc)
+            log.warning("orchestrator: session aborted: %s", exc)
+            if self.phases.can("abort"):
+                self.phases.handle("abort", str(exc))
+            report["aborted"] = str(exc)
+            code = "aborted"
+        report["status"] = code
+        report.setdefault("summary", {})
+        (out / "session.json").write_text(json.dumps(report, indent=2, default=float))
+        if code == "aborted" and not (out / "result.json").exists():
+            (out / "result.json").write_text(json.dumps(report, indent=2, default=float))
+        return code
+
+    def transition(self, event: str) -> None:
+        """Move the phase machine on; a pause holds the session here until resumed."""
+        self.phases.handle(event)
+        while self.phases.phase == "paused":
+            self.wait(lambda: self.phases.phase != "paused", "resume")
+        self.io.state_changed()
+
+    def reset_world(self, cmd: m.SessionCommand) -> None:
+        self.wait(lambda: self.device is not None, "the device's status", 30)
+        if self.device.driver == "sim":
+            clock = self.device.clock if self.device.clock in ("realtime", "accelerated") else "accelerated"
+            self.device = None
+            reset_id = time.time_ns() & ((1 << 62) - 1)   # fresh for every reset, whoever started the session
+            self.io.publish("sim/cmd/reset", m.SimReset(scenario=cmd.scenario, seed=cmd.seed, clock=clock,
+                                                        request_id=reset_id))
+            self.wait(lambda: self.device is not None and self.device.reset_id == reset_id
+                      and self.device.state == "active", "the simulator reset", 60)
+            self.ctrl = None
+            # keys travel apart: the new run's first pose may come before or after the status
+            self.wait(lambda: self.pose is not None and self.pose.run_id == reset_id,
+                      "a first ASAP pose after the reset", 30)
+        self.wait(lambda: self.pose is not None, "a first ASAP pose", 30)
+        self.first_pose = self.pose
+
+    def neutral(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Tip, probe axis and RCM from the pose of a definite stamp (the first after the reset, then
+        the one each program ended on, as the controller reports it) and the current offset estimate.
+        Not "the latest pose heard": in lockstep which one that is depends on process timing."""
+        if self.ctrl is not None and self.ctrl.done:
+            p, q = self.ctrl.platform_p_mm, self.ctrl.platform_q_xyzw
+        else:
+            p, q = self.first_pose.platform_p_mm, self.first_pose.platform_q_xyzw
+        R = Rotation.from_quat(q).as_matrix()
+        offset = self.offset_mm
+        tip = p + R @ offset
+        axis = R @ offset / np.linalg.norm(offset)
+        rcm = tip - self.cfg["rcm_above_tip_mm"] * axis
+        return tip, axis, rcm
+
+    def send_program(self, kind: str, **fields) -> int:
+        self.program_id += 1
+        base = dict(program_id=self.program_id, kind=kind, waypoints=[], targets_mm=np.zeros((0, 3)),
+                    target_ids=np.zeros(0, np.int64), threshold_um=0.0, d_lim_mm=float(self.cfg["d_lim_mm"]),
+                    rcm_mm=np.zeros(3), mode="automated", rate_hz=0.0, zones=[], tracking=False,
+                    calibration_id=-1, surface_id=-1, operator_enable=False)
+        base.update(fields)
+        self.io.publish("controller/cmd", m.ControllerProgram(**base))
+        return self.program_id
+
+    def run_trajectory(self, prog: motion.MotionProgram, **fields) -> tuple[int, int]:
+        wps = [m.Waypoint(t_s=float(w.t_s), tip_mm=np.asarray(w.tip_mm, float), rcm_mm=np.asarray(w.rcm_mm, float))
+               for w in prog.waypoints]
+        pid = self.send_program("trajectory", waypoints=wps, **fields)
+        self.wait(lambda: self.ctrl is not None and self.ctrl.program_id == pid and self.ctrl.done,
+                  f"the {prog.name} to finish")
+        if self.ctrl.fault:
+            raise SessionError(f"{prog.name}: controller fault {self.ctrl.fault}")
+        return self.ctrl.program_start_ns, self.ctrl.stamp_ns
+
+    def vision(self, action: str, start_ns: int = 0, end_ns: int = 0, path: str = "") -> m.VisionReply:
+        return self.io.ask_vision(m.VisionRequest(action=action, start_ns=start_ns, end_ns=end_ns, path=path))
+
+    def calibrate(self, out: Path) -> dict:
+        self.offset_mm = np.array(NOMINAL_TIP_OFFSET_MM)
+        tip, axis, rcm = self.neutral()
+        surface_point = tip + self.cfg["d_lim_mm"] * axis
+        prog = motion.calibration_scan(tip, rcm, surface_point_mm=surface_point, **self.cfg["calibration_scan"])
+        start, end = self.run_trajectory(prog)
+        reply = self.vision("calibrate", start, end, str(out / "calibration.json"))
+        self.calibration = reply.calibration
+        self.offset_mm = np.asarray(reply.calibration.tip_offset_mm, float)
+        self.transition("complete")
+        return reply.report
+
+    def reconstruct(self) -> dict:
+        tip, axis, rcm = self.neutral()
+        prog = motion.reconstruction_sweep(tip, rcm, surface_point_mm=tip + self.cfg["d_lim_mm"] * axis,
+                                           height_mm=self.cfg["d_lim_mm"], **self.cfg["reconstruction_sweep"])
+        start, end = self.run_trajectory(prog, calibration_id=self.calibration.calibration_id)
+        reply = self.vision("reconstruct", start, end)
+        if reply.calibration is not None:      # the matrices were refined with the beam's spots
+            self.calibration = reply.calibration
+        self.surface = reply.surface
+        s = reply.surface
+        tip, axis, _ = self.neutral()
+        t = float(np.dot(s.point_mm - tip, s.normal) / np.dot(axis, s.normal))
+        return {**reply.report, "surface_id": s.surface_id, "normal": s.normal.tolist(), "point_mm": s.point_mm.tolist(),
+                "axis_u": s.axis_u.tolist(), "axis_v": s.axis_v.tolist(), "H": s.H.tolist(),
+                "pattern_centre_mm": (tip + t * axis).tolist()}
+
+    def make_plan(self, cmd: m.SessionCommand) -> m.Plan:
+        pattern = patterns.load_targets(cmd.pattern) if cmd.pattern else patterns.paper_pattern()
+        zones = [patterns.AvoidanceZone(np.asarray(z["center_uv_mm"], float), float(z["radius_mm"]), z.get("name", "zone"))
+                 for z in self.cfg.get("zones", [])]
+        pattern = patterns.plan(pattern, zones)
+        s = self.surface
+        tip, axis, rcm = self.neutral()
+        # the pattern is centred where the probe's axis meets the plane now
+        t = float(np.dot(s.point_mm - tip, s.normal) / np.dot(axis, s.normal))
+        centre = tip + t * axis
+        frame = patterns.plane_frame(centre, s.normal, s.axis_u)
+        pts = frame.to_mm(pattern.targets_uv_mm)
+        self.plan_id += 1
+        self.plan_rcm = rcm
+        self.plan_zones = [m.Zone(center_mm=frame.to_mm(np.asarray(z.center_uv_mm, float)[None])[0],
+                                  radius_mm=z.radius_mm) for z in zones]
+        plan = m.Plan(plan_id=self.plan_id, stamp_ns=self.ctrl.stamp_ns,
+                      targets=[m.Target(target_id=i, uv_mm=np.asarray(uv, float), p_mm=p)
+                               for i, (uv, p) in enumerate(zip(pattern.targets_uv_mm, pts))],
+                      zones=self.plan_zones, threshold_um=cmd.threshold_um, surface_id=s.surface_id)
+        self.io.publish("session/plan", plan)
+        return plan
+
+    def treat(self, cmd: m.SessionCommand, plan: m.Plan) -> dict:
+        how = self.cfg["scenarios"].get(cmd.scenario, {"mode": "automated", "tracking": False})
+        targets = np.array([t.p_mm for t in plan.targets])
+        self.permit_laser("treat")
+        pid = self.send_program("treat", targets_mm=targets, target_ids=np.array([t.target_id for t in plan.targets]),
+                                threshold_um=float(cmd.threshold_um), rcm_mm=self.plan_rcm, mode=how["mode"],
+                                rate_hz=float(cmd.rate_hz or 1.0), zones=self.plan_zones, tracking=bool(how["tracking"]),
+                                calibration_id=self.calibration.calibration_id, surface_id=self.surface.surface_id,
+                                operator_enable=True)
+        self.wait(lambda: self.ctrl is not None and self.ctrl.program_id == pid, "the treatment to start", 60)
+        start_ns = self.ctrl.program_start_ns
+        limit_ns = int(self.cfg["treat_timeout_s"] * 1e9)
+        # a pause sends programs of its own (hold, resume): the treatment is the latest *treat* state
+        self.wait(lambda: (self._treat_state(pid) and self.ctrl.done)
+                  or (self.pose is not None and self.pose.stamp_ns - start_ns > limit_ns), "the treatment", 3600)
+        if not (self._treat_state(pid) and self.ctrl.done):
+            raise SessionError(f"treatment not finished after {self.cfg['treat_timeout_s']:.0f} device seconds")
+        if self.ctrl.fault:
+            raise SessionError(f"treatment stopped: controller fault {self.ctrl.fault}")
+        fired = [e for e in self.laser if e.fired]
+        end_ns = max((e.stamp_ns for e in fired), default=start_ns)
+        self.send_program("stop")
+        return {"start_ns": start_ns, "end_ns": end_ns, "time_s": (end_ns - start_ns) / 1e9,
+                "burns": len(fired), "refusals": dict(self.ctrl.refusals),
+                "device_refusals": sum(1 for e in self.laser if not e.fired)}
+
+    def _treat_state(self, pid: int) -> bool:
+        """The controller reports on the treatment `pid` (a pause's hold and resume act on it)."""
+        return self.ctrl is not None and self.ctrl.program_id >= pid and self.ctrl.kind == "treat"
+
+    # ------------------------------------------------------------ report
+    def finish(self, report: dict, plan: m.Plan, out: Path) -> None:
+        """result.json from the treatment and, when a scoring service runs, its score: errors from
+        truth, and from the post-operative image when there is one (the simulator's; a real rig has
+        none yet, and the result says so)."""
+        score = None
+        if self.io.alive("scoring"):
+            postop = self.device is not None and self.device.driver == "sim"
+            self.wait(lambda: self.score is not None and self.score.plan_id == plan.plan_id
+                      and (bool(self.score.image_summary) or not postop), "the scoring service",
+                      self.cfg["scoring_timeout_s"])
+            score = self.score
+        result = rep.result_from_session(report, plan, score)
+        if score is None:
+            result["scoring"] = "no scoring service: errors from truth are not available"
+        elif not score.image_summary:
+            result["image_scoring"] = "no post-operative image (only the simulator provides one)"
+        report.update(result)       # session.json carries the same numbers and the run's own fields
+        try:
+            rep.write_result(out / "result.json", result)
+        except ResultError as exc:
+            report["invalid"] = result["invalid"] = str(exc)
+            log.error("orchestrator: result.json does not validate: %s", exc)
+            (out / "result.json").write_text(json.dumps(result, indent=2, default=float))
