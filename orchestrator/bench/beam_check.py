@@ -1,6 +1,6 @@
 """Vision's 3D beam position against the simulator's true hit point, from a session's recording.
 
-    python -m orchestrator.simbench.beam_check runs/<dir> [runs/<dir> ...]
+    python -m orchestrator.bench.beam_check runs/<dir> [runs/<dir> ...]
 
 Per phase of the session: the reconstruction sweep (vision's triangulation with the calibration's
 matrices) and the treatment (after the refined calibration and the surface: what the controller
@@ -56,7 +56,7 @@ def beam_errors_um(path: str | Path) -> dict[str, np.ndarray]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m orchestrator.simbench.beam_check", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m orchestrator.bench.beam_check", description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", type=Path, help="run folders (with session.mcap) or .mcap files")
     args = ap.parse_args(argv)
     for run in args.runs:

@@ -1,6 +1,6 @@
 """Per-frame processing time of the tracker core on rendered phantom frames.
 
-    python -m orchestrator.simbench.tracker_bench [--frames 200] [--seed 1] [--threads 1]
+    python -m orchestrator.bench.tracker_bench [--frames 200] [--seed 1] [--threads 1]
 
 The frames are rendered first (the simulator's time is not counted), with the probe held by the hand,
 the laser firing now and then (flashes and burns) and a plan after one second, so every stage runs:
@@ -36,7 +36,7 @@ def render(seed: int, frames: int, fire_every_s: float = 0.7):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m orchestrator.simbench.tracker_bench", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m orchestrator.bench.tracker_bench", description=__doc__.split("\n\n")[0])
     ap.add_argument("--frames", type=int, default=200)
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--threads", type=int, default=1, help="OpenCV threads (the node uses 1)")

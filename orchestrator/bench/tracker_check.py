@@ -1,7 +1,7 @@
 """Tracker accuracy against the simulated eye's true pose.
 
-    python -m orchestrator.simbench.tracker_check --seed 1 --duration-s 30       # offline: simulator + tracker core
-    python -m orchestrator.simbench.tracker_check --session runs/<dir>           # a session's recording (session.mcap)
+    python -m orchestrator.bench.tracker_check --seed 1 --duration-s 30       # offline: simulator + tracker core
+    python -m orchestrator.bench.tracker_check --session runs/<dir>           # a session's recording (session.mcap)
 
 Offline: the phantom world runs with the hand holding the probe near neutral (tremor and drift), the
 laser firing every `--fire-every-s` (so there are flashes and burns), and the tracker core sees every
@@ -237,7 +237,7 @@ def session(run_dir: Path, scenario: str = "phantom") -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m orchestrator.simbench.tracker_check", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m orchestrator.bench.tracker_check", description=__doc__.split("\n\n")[0])
     ap.add_argument("--session", type=Path, help="a session's run folder (or its session.mcap)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--duration-s", type=float, default=30.0)

@@ -1,6 +1,6 @@
 """Per-pair vision time: beam and tip in both images plus triangulation, on rendered frames.
 
-    python -m orchestrator.simbench.vision_bench [--pairs 60] [--scenario clamped] [--seed 1] [--synthetic]
+    python -m orchestrator.bench.vision_bench [--pairs 60] [--scenario clamped] [--seed 1] [--synthetic]
 
 Frames come from hardware_sim (a smooth sweep, one frame period apart: the tip moves a little
 between frames, so the detector tracks from its previous detections as it would live); --synthetic uses the vision tests'
@@ -36,7 +36,7 @@ def _pipeline(M_l, M_r) -> FramePipeline:
 
 def _sim_frames(n: int, scenario: str, seed: int):
     from hardware_sim.world import World
-    from orchestrator.simbench.simdata import scan
+    from orchestrator.bench.simdata import scan
     world = World.from_scenario(scenario, seed=seed)
     # One frame period apart: the tip moves between frames as it would while scanning.
     frames, truths = [], []
@@ -65,7 +65,7 @@ def _errors_px(out, truth, M_l, M_r) -> tuple[list[float], list[float]]:
 
 
 def _synthetic_frames(n: int, seed: int):
-    from orchestrator.simbench.synthetic import render_scene, stereo_rig
+    from orchestrator.bench.synthetic import render_scene, stereo_rig
     rng = np.random.default_rng(seed)
     M_l, M_r = stereo_rig()
     frames = []

@@ -9,7 +9,7 @@ import numpy as np
 
 from orchestrator import patterns
 from orchestrator.cli.session import add_session_args, run_session
-from orchestrator.simbench.calibration_check import TruthWatch, evaluate, tip_detector_error_px
+from orchestrator.bench.calibration_check import TruthWatch, evaluate, tip_detector_error_px
 
 
 def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:

@@ -1,4 +1,4 @@
-"""`micron reprocess`: a thin verb over services.vision.reprocess."""
+"""`micron reprocess`: a thin verb over orchestrator.bench.reprocess."""
 from __future__ import annotations
 
 import argparse
@@ -9,7 +9,7 @@ from pathlib import Path
 
 def cmd_reprocess(args: argparse.Namespace) -> int:
     """Re-run vision (and the tracker) on a recording's frames and compare with the recorded outputs."""
-    from services.vision import reprocess as rp
+    from orchestrator.bench import reprocess as rp
 
     if args.max_frames is not None and args.max_frames < 1:
         print(f"reprocess: --max-frames must be >= 1, got {args.max_frames}", file=sys.stderr)

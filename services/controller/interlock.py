@@ -1,8 +1,9 @@
 """The interlock: the laser fires only when every condition holds (fail closed).
 
-The reason names are part of the protocol. The same conditions travel in the fire command
-(conditions_to_dict) so the device can re-check them with device_accepts() before it fires, against its
-own clock if it passes one.
+The reason names are part of the protocol. The core's fire request carries the conditions as a dict
+(conditions_to_dict); the controller node evaluates them again at the pose's stamp and sends the
+device one boolean per condition (LaserFire.conditions), and the device refuses a command unless all
+are true (services/device/core.fire_refusals).
 """
 from __future__ import annotations
 
@@ -32,9 +33,6 @@ REASONS = (
     NOT_TREATING,
     OPERATOR_ENABLE_RELEASED,
 )
-
-# Only device_accepts() says this, for a conditions dict it cannot read; it is not an interlock reason.
-MALFORMED_CONDITIONS = "malformed_conditions"
 
 TREAT_PHASE = "treat"
 # Two frame periods at 30 Hz (33.4 ms each, rounded up), by stamps.
@@ -230,18 +228,6 @@ def conditions_from_dict(d: dict) -> FireConditions:
         vision_stale_after_ns=_int("vision_stale_after_ns",
                                    d.get("vision_stale_after_ns", DEFAULT_VISION_STALE_AFTER_NS)),
     )
-
-
-def device_accepts(conditions_dict: dict, now_ns: int | None = None) -> tuple[bool, list[str]]:
-    """The device's re-check of a fire command's conditions. Fails closed: a dict it cannot read is
-    refused with [MALFORMED_CONDITIONS + ': ' + what was wrong]. With now_ns (the device clock at
-    receipt) staleness is judged at the moment of firing, not when the controller decided."""
-    try:
-        c = conditions_from_dict(conditions_dict)
-    except (ValueError, TypeError, KeyError) as exc:
-        return False, [f"{MALFORMED_CONDITIONS}: {exc}"]
-    reasons = evaluate(c, now_ns)
-    return not reasons, reasons
 
 
 # The brief's short name for the inverse of conditions_to_dict.

@@ -193,7 +193,7 @@ def main(argv: list[str]) -> int:
                    help="load this calibration.json instead of waiting for a calibration run")
     args = p.parse_args(argv)
     # ~1 ms of OpenCV work per image in many small calls: the thread pool's hand-offs cost more
-    # than they save (orchestrator.simbench.vision_bench: 2.5-2.6 ms per pair on one thread, 2.8-3.0 ms and half
+    # than they save (orchestrator.bench.vision_bench: 2.5-2.6 ms per pair on one thread, 2.8-3.0 ms and half
     # as much CPU again on two, on the 2-core machine)
     cv2.setNumThreads(1)
     node = Node("vision")

@@ -177,7 +177,7 @@ def test_late_vision_results_are_stale():
     assert all(v == 0 for k, v in counts.items() if k != il.VISION_STALE)
 
 
-def test_fire_request_carries_conditions_the_device_accepts():
+def test_fire_request_carries_conditions_that_hold_at_its_stamp():
     ctrl, loop, _ = make_treat_loop(50.0, toy=ToyConfig(seed=5), n_targets=2)
     fires = []
     orig = ctrl.on_pose
@@ -193,10 +193,10 @@ def test_fire_request_carries_conditions_the_device_accepts():
     assert ctrl.program_done and len(fires) == 2
     f = fires[0]
     assert f.target_id == 0 and f.target_index == 0 and f.shot_id == 1
-    assert il.device_accepts(f.conditions, now_ns=f.stamp_ns) == (True, [])
-    # the device re-checks against its own clock: the same command 50 ms late is refused
-    ok, reasons = il.device_accepts(f.conditions, now_ns=f.stamp_ns + 50 * MS)
-    assert not ok and reasons == [il.VISION_STALE]
+    c = il.conditions_from_dict(f.conditions)
+    assert il.evaluate(c, f.stamp_ns) == []
+    # judged 50 ms later, the same conditions are stale
+    assert il.evaluate(c, f.stamp_ns + 50 * MS) == [il.VISION_STALE]
     # the second command knows the first target is burnt
     assert fires[1].conditions["burnt_target_ids"] == [0]
 

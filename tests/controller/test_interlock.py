@@ -66,8 +66,8 @@ def test_each_condition_alone_refuses_and_is_counted(reason):
     d = lock.check(c)
     assert lock.counts[reason] == 2
     assert all(v == 0 for k, v in lock.counts.items() if k != reason)
-    ok, reasons = il.device_accepts(il.conditions_to_dict(c))  # the device refuses the same
-    assert not ok and reasons == [reason]
+    reasons = il.evaluate(il.conditions_from_dict(il.conditions_to_dict(c)))  # the node's re-check: the same
+    assert reasons == [reason]
 
 
 def test_boundaries():
@@ -104,13 +104,13 @@ def test_dict_round_trip():
     d = il.conditions_to_dict(c)
     assert il.conditions_from_dict(d) == c
     assert il.from_dict(d) == c and c.to_dict() == d
-    assert il.device_accepts(d) == (True, [])
+    assert il.evaluate(il.conditions_from_dict(d)) == []
 
 
-def test_device_rechecks_staleness_on_its_own_clock():
-    d = il.conditions_to_dict(good())
-    assert il.device_accepts(d, now_ns=NOW + 20_000_000) == (True, [])
-    assert il.device_accepts(d, now_ns=NOW + 30_000_000) == (False, [il.VISION_STALE])
+def test_recheck_judges_staleness_at_the_given_stamp():
+    c = il.conditions_from_dict(il.conditions_to_dict(good()))
+    assert il.evaluate(c, NOW + 20_000_000) == []
+    assert il.evaluate(c, NOW + 30_000_000) == [il.VISION_STALE]
 
 
 @pytest.mark.parametrize("mutate", [
@@ -121,12 +121,13 @@ def test_device_rechecks_staleness_on_its_own_clock():
     lambda d: d.update(avoidance_zones=[[[0, 0, 0], float("nan")]]),
     lambda d: d.update(extra_field=1),
 ])
-def test_device_refuses_malformed_conditions(mutate):
+def test_malformed_conditions_are_refused(mutate):
     d = il.conditions_to_dict(good())
     mutate(d)
-    ok, reasons = il.device_accepts(d)
-    assert not ok and len(reasons) == 1 and reasons[0].startswith(il.MALFORMED_CONDITIONS)
+    with pytest.raises((ValueError, TypeError, KeyError)):
+        il.conditions_from_dict(d)
 
 
-def test_device_refuses_non_dict():
-    assert il.device_accepts(None)[0] is False
+def test_a_non_dict_is_refused():
+    with pytest.raises((ValueError, TypeError, KeyError)):
+        il.conditions_from_dict(None)

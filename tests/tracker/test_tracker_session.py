@@ -9,7 +9,7 @@ import pytest
 from orchestrator.cli.launcher import free_port
 from protocol import messages as m
 from services.recorder import reading
-from orchestrator.simbench import tracker_check as evaluate
+from orchestrator.bench import tracker_check as evaluate
 from tests.e2e_helpers import micron, short_pattern
 
 pytestmark = pytest.mark.slow

@@ -1,6 +1,6 @@
 """The vision bench runs the service's pipeline on simulator frames and scores it against truth
 (its timing is printed, not asserted: numbers are reached in benchmarks, not in timed tests)."""
-from orchestrator.simbench import vision_bench as bench
+from orchestrator.bench import vision_bench as bench
 
 
 def test_bench_scores_the_pipeline_against_truth():

@@ -6,7 +6,7 @@ import pytest
 from services.vision.calibrate import (CalibrationResult, calibrate, offset_to_angles, tip_positions_mm,
                                        tool_offset_mm)
 from services.geometry.camera import dlt_projection, reprojection_errors, triangulate
-from orchestrator.simbench.synthetic import calibration_data
+from orchestrator.bench.synthetic import calibration_data
 
 TOL_UM = 20.0
 

@@ -1,11 +1,11 @@
-"""Detectors on the tests' own synthetic frames (orchestrator.simbench.synthetic.render_scene)."""
+"""Detectors on the tests' own synthetic frames (orchestrator.bench.synthetic.render_scene)."""
 import numpy as np
 import pytest
 
 from services.vision.detect import (BEAM_REASONS, BeamParams, StereoDetector, TipDetection, TipParams,
                                     detect_beam, detect_tip, end_aspect_for_axis, tip_px_with_aspect)
 from services.geometry.camera import project, triangulate
-from orchestrator.simbench.synthetic import render_scene, stereo_rig
+from orchestrator.bench.synthetic import render_scene, stereo_rig
 
 
 def _scene(rng, i, surface, end_aspect=0.9, burns=True, beam_gap=(25, 60)):

@@ -3,7 +3,7 @@ import pytest
 
 from services.geometry.camera import (camera_centre_mm, dlt_projection, project, reprojection_errors,
                                       triangulate)
-from orchestrator.simbench.synthetic import stereo_rig
+from orchestrator.bench.synthetic import stereo_rig
 
 
 def _volume_points(rng, n):

@@ -5,7 +5,7 @@ import pytest
 from services.geometry.camera import project, triangulate
 from services.geometry.plane import (Plane, apply_homography, fit_plane, pixels_to_plane_mm, plane_from_normal_point,
                                      plane_homography)
-from orchestrator.simbench.synthetic import stereo_rig
+from orchestrator.bench.synthetic import stereo_rig
 
 
 def _tilted_plane(tilt_deg=3.0, azimuth_deg=30.0, z0_mm=0.2):
@@ -121,7 +121,7 @@ def test_plane_intersect_and_dict_round_trip():
 def _sweep_on_probe_ray(rng, n=150, tilt_deg=25.0):
     """Platform poses of a beam sweep over the plane z = 0, and the true beam hits."""
     from scipy.spatial.transform import Rotation
-    from orchestrator.simbench.synthetic import neutral_rotation
+    from orchestrator.bench.synthetic import neutral_rotation
     off = np.array([-0.69, 0.12, 54.14])
     R0 = neutral_rotation(tilt_deg)
     Rs, ps, hits = [], [], []
@@ -188,7 +188,7 @@ def test_refining_the_matrices_with_beam_spots_on_the_surface_removes_a_depth_sc
     on the probe's ray, put the surface back where it is."""
     from services.vision.calibrate import calibrate
     from services.vision.pipeline import VisionHistory
-    from orchestrator.simbench.synthetic import calibration_data
+    from orchestrator.bench.synthetic import calibration_data
     rng = np.random.default_rng(6)
     data = calibration_data(seed=6, n=300, detect_noise_px=0.15, asap_noise_mm=0.001)
     h = data.tip_true_mm[:, 2]

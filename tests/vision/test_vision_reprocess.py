@@ -23,7 +23,7 @@ from protocol import messages as m  # noqa: E402
 from services.recorder import reading  # noqa: E402
 from services.recorder.mcap_writer import SessionRecorder  # noqa: E402
 from services.vision import detect  # noqa: E402
-from services.vision import reprocess as rp  # noqa: E402
+from orchestrator.bench import reprocess as rp  # noqa: E402
 
 NS = "micron/rig0"
 T0_NS = 1_700_000_000_000_000_000     # wall-clock origin of the log times
@@ -35,7 +35,7 @@ TREAT_FRAMES = 10                     # then a smooth sweep, calibrated, the bea
 @pytest.fixture(scope="module")
 def samples():
     from hardware_sim.world import World
-    from orchestrator.simbench.simdata import scan
+    from orchestrator.bench.simdata import scan
     w = World.from_scenario("clamped", seed=1)
     out = list(scan(CAL_FRAMES, seed=1, world=w))
     out += list(scan(TREAT_FRAMES, seed=2, world=w, path="sweep", sweep_period=60, settle_ticks=20))

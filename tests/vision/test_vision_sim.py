@@ -10,7 +10,7 @@ from services.vision.calibrate import calibrate  # noqa: E402
 from services.vision.detect import (StereoDetector, TipParams, detect_beam, detect_tip,  # noqa: E402
                                     end_aspect_for_axis, tip_px_with_aspect)
 from services.geometry.camera import project  # noqa: E402
-from orchestrator.simbench.simdata import scan  # noqa: E402
+from orchestrator.bench.simdata import scan  # noqa: E402
 
 
 def _tip_params(R):
