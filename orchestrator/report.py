@@ -367,18 +367,27 @@ def _fmt(x: float | None, nd: int = 1) -> str:
     return "—" if x is None else f"{x:.{nd}f}"
 
 
-def format_row(summary: Mapping[str, Any], setting: str | None = None) -> str:
-    """One line: our mean, std, max error (µm) and time (s) beside the paper's for `setting`.
-    `summary` is a result's summary, or a whole result (its summary and setting are then used)."""
-    if "summary" in summary:
-        setting = setting or setting_of(summary)
-        summary = summary["summary"]
-    ours = " / ".join(_fmt(summary.get(k)) for k in ("mean_um", "std_um", "max_um"))
-    line = f"{_label(setting) if setting else 'unknown setting'}: ours {ours} µm, {_fmt(summary.get('time_s'))} s"
-    paper = PAPER_BY_SETTING.get(setting or "")
-    if paper is None:
-        return line + "; paper: no such setting"
-    return line + f"; paper {paper.mean_um:g} / {paper.std_um:g} / {paper.max_um:g} µm, {paper.time_s:.1f} s"
+def paper_row(scenario: str, threshold_um: float, rate_hz: float):
+    """The paper's (mean, std, max µm, time s) for this setting (None: not in Table I)."""
+    row = PAPER_BY_SETTING.get(setting_of(
+        {"scenario": scenario, "threshold_um": threshold_um, "rate_hz": rate_hz}))
+    return None if row is None else (row.mean_um, row.std_um, row.max_um, row.time_s)
+
+
+def format_row(result: Mapping[str, Any]) -> str:
+    """The row `micron session` prints: setting, seed, burns, mean / std / max error (µm) and time (s),
+    then the paper's figures for the same setting."""
+    s = result.get("summary", {})
+    def f(v, w=6, p=1):
+        return f"{v:{w}.{p}f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"
+    line = (f"{result['scenario']:<9} {('%g Hz' % result['rate_hz']) if result['scenario'] == 'manual' else ('%g um' % result['threshold_um']):>7}"
+            f"  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
+            f"  mean {f(s.get('mean_um'))} um  std {f(s.get('std_um'))} um  max {f(s.get('max_um'))} um"
+            f"  time {f(s.get('time_s'))} s")
+    paper = paper_row(result["scenario"], result["threshold_um"], result["rate_hz"])
+    if paper:
+        line += f"   (paper: {paper[0]} / {paper[1]} / {paper[2]} um, {paper[3]} s)"
+    return line
 
 
 def _aggregate(values: list[float]) -> dict[str, float | int | None]:

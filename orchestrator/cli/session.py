@@ -17,27 +17,6 @@ from protocol import messages as m
 from services import zconfig
 from orchestrator.cli.flags import add_connection_flags
 
-def paper_row(scenario: str, threshold_um: float, rate_hz: float):
-    """The paper's (mean, std, max µm, time s) for this setting, from the one Table I in report.py."""
-    row = report.PAPER_BY_SETTING.get(report.setting_of(
-        {"scenario": scenario, "threshold_um": threshold_um, "rate_hz": rate_hz}))
-    return None if row is None else (row.mean_um, row.std_um, row.max_um, row.time_s)
-
-
-def format_row(result: dict) -> str:
-    s = result.get("summary", {})
-    def f(v, w=6, p=1):
-        return f"{v:{w}.{p}f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"
-    line = (f"{result['scenario']:<9} {('%g Hz' % result['rate_hz']) if result['scenario'] == 'manual' else ('%g um' % result['threshold_um']):>7}"
-            f"  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
-            f"  mean {f(s.get('mean_um'))} um  std {f(s.get('std_um'))} um  max {f(s.get('max_um'))} um"
-            f"  time {f(s.get('time_s'))} s")
-    paper = paper_row(result["scenario"], result["threshold_um"], result["rate_hz"])
-    if paper:
-        line += f"   (paper: {paper[0]} / {paper[1]} / {paper[2]} um, {paper[3]} s)"
-    return line
-
-
 IDLE_PHASES = ("idle", "done", "aborted")
 STATE_WAIT_S = 1.5   # the orchestrator publishes its state at least every 0.5 s
 
@@ -167,7 +146,7 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
         why = (result or {}).get("aborted", phase)
         print(f"session: {phase}: {why} (see {out})", file=sys.stderr)
         return 1, result
-    print(format_row(result))
+    print(report.format_row(result))
     print(f"session: wrote {result_path} ({wall:.1f} s wall)")
     return 0, result
 

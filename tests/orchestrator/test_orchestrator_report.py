@@ -119,11 +119,10 @@ def test_format_row_puts_ours_beside_the_paper():
     res = _trial(error_mm=0.02)
     line = format_row(res)
     s = res["summary"]
-    assert line.startswith("clamped, 50 µm: ours ")
-    assert f"{s['mean_um']:.1f} / {s['std_um']:.1f} / {s['max_um']:.1f} µm, 24.0 s" in line
-    assert line.endswith("paper 26 / 13 / 73 µm, 24.2 s")
-    assert format_row(s, "clamped_50um") == line
-    assert "no such setting" in format_row(s, "clamped_30um")
+    assert line.startswith("clamped     50 um  seed 0    burnt 31/32  ")
+    assert f"mean {s['mean_um']:6.1f} um  std {s['std_um']:6.1f} um  max {s['max_um']:6.1f} um  time   24.0 s" in line
+    assert line.endswith("(paper: 26 / 13 / 73 um, 24.2 s)")
+    assert "paper" not in format_row({**res, "threshold_um": 30.0})      # no such setting in Table I
 
 
 def test_table1_aggregates_trials_and_draws_fig8(tmp_path):
