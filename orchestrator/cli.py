@@ -86,7 +86,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
     beats = collect_heartbeats(endpoint=args.endpoint, seconds=args.seconds)
     _, services = svc.load()
-    print_status(beats, [s.name for s in services])
+    print_status(beats, [s.name for s in services if not s.optional or s.name in beats])
     return 0 if beats else 1
 
 
