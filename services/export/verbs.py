@@ -9,18 +9,25 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Transcode a recording: for Foxglove (JSON + JSON schema, CompressedImage, the 3D scene) or as a ROS 2 bag (CDR)."""
     from services.recorder.reading import NotMcap
 
+    from orchestrator.progress import Progress
     try:
+        with Progress(sys.stderr) as progress:
+            def on_progress(done: int, total: int) -> None:
+                progress.update("export", "export      messages read", done, total, "messages")
+
+            if args.ros2:
+                from services.export.ros2_mcap import export_ros2
+                stats = export_ros2(args.input, args.output, jpeg_quality=args.jpeg_quality,
+                                    compression=args.compression, pose_hz=args.pose_hz)
+            else:
+                from services.export.foxglove_mcap import export_foxglove
+                stats = export_foxglove(args.input, args.output, jpeg_quality=args.jpeg_quality,
+                                        compression=args.compression, on_progress=on_progress)
         if args.ros2:
-            from services.export.ros2_mcap import export_ros2
-            stats = export_ros2(args.input, args.output, jpeg_quality=args.jpeg_quality,
-                                compression=args.compression, pose_hz=args.pose_hz)
             print(f"export: wrote {args.output}: {stats.messages} ROS 2 messages on {len(stats.topics)} topics")
             for topic, n in sorted(stats.topics.items()):
                 print(f"  {topic:45s} {stats.types[topic]:38s} {n}")
         else:
-            from services.export.foxglove_mcap import export_foxglove
-            stats = export_foxglove(args.input, args.output, jpeg_quality=args.jpeg_quality,
-                                    compression=args.compression)
             print(f"export: wrote {args.output}: {stats.messages} messages ({stats.images} images) "
                   f"on {len(stats.channels)} channels")
     except FileNotFoundError as exc:
