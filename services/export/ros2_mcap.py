@@ -38,8 +38,9 @@ class Ros2ExportStats:
 
 
 def export_ros2(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality: int = 90,
-                compression: str = "zstd", pose_hz: float = 0.0) -> Ros2ExportStats:
-    """Write the ROS 2 bag `dst` from the recording `src`; `pose_hz` > 0 decimates the 1 kHz poses."""
+                compression: str = "zstd", pose_hz: float = 0.0, on_progress=None) -> Ros2ExportStats:
+    """Write the ROS 2 bag `dst` from the recording `src`; `pose_hz` > 0 decimates the 1 kHz poses.
+    `on_progress(done, total)`: messages read of the file's total (0 when the file has no summary)."""
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError("the export must not overwrite its input")
@@ -61,7 +62,9 @@ def export_ros2(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality: in
             for name, values in meta.items():
                 w.add_metadata(name, dict(values))
             w.add_metadata("micron-export", {"source": str(src), "exporter": LIBRARY, "namespace": ns})
-            for rec in reading.messages(src):
+            for n_read, rec in enumerate(reading.messages(src), start=1):
+                if on_progress is not None and n_read % 200 == 0:
+                    on_progress(n_read, info.messages)
                 rel = rec.topic[len(prefix):] if rec.topic.startswith(prefix) else rec.topic
                 if keys.is_truth(rel, ns) or rel.startswith("sim/"):
                     continue

@@ -18,7 +18,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             if args.ros2:
                 from services.export.ros2_mcap import export_ros2
                 stats = export_ros2(args.input, args.output, jpeg_quality=args.jpeg_quality,
-                                    compression=args.compression, pose_hz=args.pose_hz)
+                                    compression=args.compression, pose_hz=args.pose_hz, on_progress=on_progress)
             else:
                 from services.export.foxglove_mcap import export_foxglove
                 stats = export_foxglove(args.input, args.output, jpeg_quality=args.jpeg_quality,
