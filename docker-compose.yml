@@ -68,3 +68,7 @@ services:
       OMP_NUM_THREADS: "1"
       MICRON_FOXGLOVE_HOST: 0.0.0.0
     ports: ["127.0.0.1:8765:8765"]
+  ros2:
+    <<: *service
+    command: ["micron", "service", "ros2"]
+    profiles: ["ros2"]

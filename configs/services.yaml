@@ -13,6 +13,8 @@
 #   liveliness  liveliness tokens it declares
 #   watches     liveliness key expressions it subscribes to
 #   compose     optional extras for its docker-compose entry (environment, ports)
+#   optional    true: started only when asked (`micron up --ros2`, a compose profile)
+#   external    absolute key expressions it declares outside the namespace (ROS 2's rmw_zenoh keys)
 # Keys are relative to the namespace (MICRON_NAMESPACE, default micron/rig0) and may be Zenoh key
 # expressions: `*` is one chunk, `**` any number. Every service also publishes `<name>/heartbeat`
 # and `<name>/status`; the loader adds those two, so they are not written below.
@@ -58,9 +60,9 @@ services:
     entry: orchestrator.node:main
     command: [micron, service, orchestrator]
     doc: the session's phases, plan and result
-    publishes: [device/cmd/enable, sim/cmd/reset, controller/cmd, session/plan, session/state]
+    publishes: [device/cmd/enable, sim/cmd/reset, controller/cmd, session/plan, session/state, session/progress]
     subscribes: [session/cmd, device/status, controller/state, device/asap/pose, device/laser/event,
-                 scoring/result, "*/heartbeat"]
+                 scoring/result, vision/result, "*/heartbeat"]
     queries: [vision/rpc]
   - name: recorder
     entry: services.recorder.node:main
@@ -93,11 +95,21 @@ services:
     compose:
       environment: {MICRON_FOXGLOVE_HOST: 0.0.0.0}
       ports: ["127.0.0.1:8765:8765"]
+  - name: ros2
+    entry: services.ros2.node:main
+    command: [micron, service, ros2]
+    optional: true
+    doc: the rig as ROS 2 topics (rmw_zenoh keys, CDR, liveliness) under CRTK names; read-only; off unless asked
+    subscribes: [device/asap/pose, device/camera/left, device/camera/right, device/cmd/goal, device/status,
+                 device/laser/event, vision/calibration, vision/surface, vision/result, controller/state,
+                 session/plan, session/state, scoring/result]
+    external: ["*/**", "@ros2_lv/**"]
 clients:
   - name: cli
     doc: "`micron session`, `calibrate`, `bench`, `status`, `sim rate`: start and watch a session; `calibrate` also reads truth to print beside the estimate"
     publishes: [session/cmd]
-    subscribes: [session/state, "*/heartbeat", vision/result, sim/truth/state, device/asap/pose, device/camera/left]
+    subscribes: [session/state, session/progress, "*/heartbeat", vision/result, sim/truth/state, device/asap/pose,
+                 device/camera/left]
   - name: replay
     doc: "`micron replay`: republishes a recording's keys (commands only with --commands)"
     publishes: ["**"]

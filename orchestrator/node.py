@@ -104,6 +104,7 @@ class Orchestrator:
         node.subscribe("device/asap/pose", self.on_pose)
         node.subscribe("device/laser/event", s.on_laser)
         node.subscribe("scoring/result", s.on_score)
+        node.subscribe("vision/result", s.on_vision)
         node.subscribe("*/heartbeat", lambda hb: self.heartbeats.__setitem__(hb.service, time.monotonic()))
 
     def on_pose(self, pose: m.AsapPose) -> None:
@@ -197,6 +198,9 @@ class Orchestrator:
             threshold_um=cmd.threshold_um if cmd else 0.0,
             planned=s.treat_counts[0], burnt=s.treat_counts[1],
             running_mean_um=mean, out_dir=cmd.out_dir if cmd else "", detail=s.detail))
+        if cmd is not None:
+            self.node.publish("session/progress", s.progress.snapshot(
+                s.pose.stamp_ns if s.pose else 0, cmd.out_dir, str(s.phases.phase.value), c, mean))
 
 
 def main(argv: list[str]) -> int:

@@ -27,6 +27,7 @@ from orchestrator import motion, patterns, phases
 from orchestrator import report as rep
 from orchestrator.errors import OrchestratorError, ResultError
 from orchestrator.phases import PhaseMachine
+from orchestrator.session_progress import ProgressTracker
 from protocol import messages as m
 from protocol.rig import NOMINAL_TIP_OFFSET_MM
 
@@ -82,6 +83,7 @@ class Session:
         self.treat_counts = (0, 0)   # (planned, burnt) of this session's treatment, kept after it ends
         self.abort_requested = False
         self.offset_mm = np.array(NOMINAL_TIP_OFFSET_MM)
+        self.progress = ProgressTracker()
 
     # ------------------------------------------------------------ inputs
     def on_device(self, st: m.DeviceStatus) -> None:
@@ -98,6 +100,9 @@ class Session:
 
     def on_score(self, score: m.Score) -> None:
         self.score = score
+
+    def on_vision(self, res: m.VisionResult) -> None:
+        self.progress.on_vision(res)
 
     @property
     def running(self) -> bool:
@@ -149,6 +154,7 @@ class Session:
         """One whole session; returns "done" or "aborted". Writes session.json and result.json."""
         self.cmd, self.score, self.abort_requested, self.detail = cmd, None, False, ""
         self.treat_counts = (0, 0)
+        self.progress.begin("resetting the rig")
         self.laser.clear()
         self.phases = PhaseMachine()
         out = Path(cmd.out_dir)
@@ -263,7 +269,9 @@ class Session:
         tip, axis, rcm = self.neutral()
         surface_point = tip + self.cfg["d_lim_mm"] * axis
         prog = motion.calibration_scan(tip, rcm, surface_point_mm=surface_point, **self.cfg["calibration_scan"])
+        self.progress.begin("calibration scan", "tip samples", "tip", prog.duration_s, self.program_id + 1)
         start, end = self.run_trajectory(prog)
+        self.progress_step("solving the calibration", note=self.progress_count())
         reply = self.vision("calibrate", start, end, str(out / "calibration.json"))
         self.calibration = reply.calibration
         self.offset_mm = np.asarray(reply.calibration.tip_offset_mm, float)
@@ -274,7 +282,9 @@ class Session:
         tip, axis, rcm = self.neutral()
         prog = motion.reconstruction_sweep(tip, rcm, surface_point_mm=tip + self.cfg["d_lim_mm"] * axis,
                                            height_mm=self.cfg["d_lim_mm"], **self.cfg["reconstruction_sweep"])
+        self.progress.begin("reconstruction sweep", "beam spots", "beam", prog.duration_s, self.program_id + 1)
         start, end = self.run_trajectory(prog, calibration_id=self.calibration.calibration_id)
+        self.progress_step("fitting the plane", note=self.progress_count())
         reply = self.vision("reconstruct", start, end)
         if reply.calibration is not None:      # the matrices were refined with the beam's spots
             self.calibration = reply.calibration
@@ -287,6 +297,7 @@ class Session:
                 "pattern_centre_mm": (tip + t * axis).tolist()}
 
     def make_plan(self, cmd: m.SessionCommand) -> m.Plan:
+        self.progress_step("planning the pattern")
         pattern = patterns.load_targets(cmd.pattern) if cmd.pattern else patterns.paper_pattern()
         zones = [patterns.AvoidanceZone(np.asarray(z["center_uv_mm"], float), float(z["radius_mm"]), z.get("name", "zone"))
                  for z in self.cfg.get("zones", [])]
@@ -313,6 +324,7 @@ class Session:
         how = self.cfg["scenarios"].get(cmd.scenario, {"mode": "automated", "tracking": False})
         targets = np.array([t.p_mm for t in plan.targets])
         self.permit_laser("treat")
+        self.progress.begin("treatment", "targets burnt", total=len(plan.targets))
         pid = self.send_program("treat", targets_mm=targets, target_ids=np.array([t.target_id for t in plan.targets]),
                                 threshold_um=float(cmd.threshold_um), rcm_mm=self.plan_rcm, mode=how["mode"],
                                 rate_hz=float(cmd.rate_hz or 1.0), zones=self.plan_zones, tracking=bool(how["tracking"]),
@@ -335,6 +347,15 @@ class Session:
                 "burns": len(fired), "refusals": dict(self.ctrl.refusals),
                 "device_refusals": sum(1 for e in self.laser if not e.fired)}
 
+    def progress_count(self) -> str:
+        done, _ = self.progress.counts(self.ctrl)
+        return f"{done:.0f} {self.progress.unit}"
+
+    def progress_step(self, activity: str, note: str = "") -> None:
+        """A step with nothing to count (a solve, a fit, the plan): shown at once, as it starts."""
+        self.progress.begin(activity, note=note)
+        self.io.state_changed()
+
     def _treat_state(self, pid: int) -> bool:
         """The controller reports on the treatment `pid` (a pause's hold and resume act on it)."""
         return self.ctrl is not None and self.ctrl.program_id >= pid and self.ctrl.kind == "treat"
@@ -346,6 +367,7 @@ class Session:
         none yet, and the result says so)."""
         score = None
         if self.io.alive("scoring"):
+            self.progress_step("scoring the burns", note=f"{report['treat']['burns']} burns")
             postop = self.device is not None and self.device.driver == "sim"
             self.wait(lambda: self.score is not None and self.score.plan_id == plan.plan_id
                       and (bool(self.score.image_summary) or not postop), "the scoring service",

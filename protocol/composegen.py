@@ -65,6 +65,8 @@ def render(g: graph.Graph | None = None) -> str:
             out += ["    environment:"] + _env_lines("      ", extra["environment"])
         if extra.get("ports"):
             out.append(f"    ports: {_quote(tuple(extra['ports']))}")
+        if s.optional:      # off unless asked, as with `micron up --ros2`: `docker compose --profile NAME up`
+            out.append(f'    profiles: ["{s.name}"]')
     return "\n".join(out) + "\n"
 
 

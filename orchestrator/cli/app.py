@@ -5,10 +5,11 @@ import argparse
 import logging
 import sys
 
-from orchestrator.cli import (bench, calibrate, export, inspect, monitor, replay, reprocess, router, service,
+from orchestrator.cli import (bench, calibrate, export, inspect, monitor, replay, reprocess, router, runs, service,
                               session, sim, status, up)
 
-VERBS = (router, service, up, status, session, calibrate, bench, sim, inspect, replay, reprocess, export, monitor)
+VERBS = (router, service, up, status, session, calibrate, bench, runs, sim, inspect, replay, reprocess, export,
+         monitor)
 
 
 def _logging(verbose: bool = False) -> None:
@@ -26,9 +27,18 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from orchestrator.cli.preflight import explain
+
     args = build_parser().parse_args(argv)
     _logging(args.verbose)
-    return args.func(args) or 0
+    try:
+        return args.func(args) or 0
+    except Exception as exc:   # a set-up problem gets one line with its fix; a bug keeps its traceback
+        why = explain(exc)
+        if why is None or args.verbose:
+            raise
+        print(f"micron {args.verb}: {why}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -12,7 +12,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     from orchestrator.cli.watch import collect_heartbeats, print_status
 
     beats = collect_heartbeats(endpoint=args.endpoint, seconds=args.seconds)
-    print_status(beats, [s.name for s in graph.services()])
+    print_status(beats, [s.name for s in graph.services() if not s.optional or s.name in beats])
     return 0 if beats else 1
 
 
