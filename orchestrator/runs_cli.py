@@ -262,16 +262,29 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"runs: {path} has no recording (session.mcap)", file=sys.stderr)
         return 2
     endpoint = args.endpoint
-    launcher = Launcher(endpoint=endpoint, only=["web"])
+    from orchestrator.launcher import endpoint_port
+    from orchestrator.preflight import port_in_use
+    host, port = endpoint_port(endpoint)
+    if port_in_use(host, port):
+        # a recording played into a live rig would mix its poses and frames with the rig's own
+        print(f"runs replay: something already listens on {endpoint} (a running rig?); replay on a free port: "
+              f"MICRON_ZENOH_CONNECT=tcp/{host}:PORT MICRON_ZENOH_LISTEN=tcp/{host}:PORT micron runs replay ...",
+              file=sys.stderr)
+        return 2
+    import tempfile
+    logs = Path(tempfile.mkdtemp(prefix="micron-replay-"))
+    launcher = Launcher(endpoint=endpoint, only=["web"], log_dir=logs)
+    print(f"runs replay: starting a router and the web monitor (logs in {logs})", flush=True)
     try:
-        launcher.start()
+        launcher.start(timeout_s=45.0)
     except RuntimeError as exc:
         print(f"runs replay: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
     try:
-        if "web" not in wait_for_services(["web"], endpoint, timeout_s=30):
-            print("runs replay: the web monitor did not start (see `micron service web`)", file=sys.stderr)
+        if "web" not in wait_for_services(["web"], endpoint, timeout_s=120):
+            print(f"runs replay: the web monitor sent no heartbeat in 120 s (its log: {logs / 'web.log'})",
+                  file=sys.stderr)
             return 2
         port = os.environ.get("MICRON_WEB_PORT", "8080")
         print(f"runs replay: open http://127.0.0.1:{port} ; playing {mcap} at rate {args.rate:g}; Ctrl-C stops",
