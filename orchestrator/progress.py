@@ -147,6 +147,8 @@ class Progress:
     def update(self, key: str, label: str, done: float = 0.0, total: float | None = None, unit: str = "",
                note: str = "") -> None:
         now = self.clock()
+        if key in self.activities and self.activities[key].finished:
+            return      # a finished activity keeps its last figures (a late message must not reopen it)
         if key != self.current:
             if self.current is not None:
                 self.finish(self.current)
