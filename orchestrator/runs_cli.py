@@ -194,9 +194,9 @@ def cmd_show(args: argparse.Namespace) -> int:
         print(f"row       {format_row(r)}")
     else:
         print(f"row       {row_text(run)}")
-    pictures = sorted(path.glob("*.png"))
-    if r and r.get("postop_png") and Path(r["postop_png"]) not in pictures:
-        pictures.insert(0, Path(r["postop_png"]))
+    pictures = sorted(p.resolve() for p in path.glob("*.png"))
+    if r and r.get("postop_png") and Path(r["postop_png"]).resolve() not in pictures:
+        pictures.insert(0, Path(r["postop_png"]).resolve())
     for i, pic in enumerate(pictures):
         print(f"{'pictures' if i == 0 else '':<9} {pic}")
     mcap = path / "session.mcap"
