@@ -262,7 +262,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"runs: {path} has no recording (session.mcap)", file=sys.stderr)
         return 2
     endpoint = args.endpoint
-    from orchestrator.launcher import endpoint_port
+    from orchestrator.cli.launcher import endpoint_port
     from orchestrator.preflight import port_in_use
     host, port = endpoint_port(endpoint)
     if port_in_use(host, port):
