@@ -340,6 +340,13 @@ class Session:
             raise SessionError(f"treatment not finished after {self.cfg['treat_timeout_s']:.0f} device seconds")
         if self.ctrl.fault:
             raise SessionError(f"treatment stopped: controller fault {self.ctrl.fault}")
+        # the controller counted its burns from the device's laser events; those travel on their own
+        # key and may come after its "done": the time is the last burn's, so wait for all of them
+        burns = self.ctrl.burns_done
+        try:
+            self.wait(lambda: sum(e.fired for e in self.laser) >= burns, "the treatment's laser events", 10)
+        except SessionError:   # counted otherwise (a manual trial's burns): the events there are all there is
+            log.warning("orchestrator: %d laser events for %d burns", sum(e.fired for e in self.laser), burns)
         fired = [e for e in self.laser if e.fired]
         end_ns = max((e.stamp_ns for e in fired), default=start_ns)
         self.send_program("stop")
