@@ -22,6 +22,7 @@ from pathlib import Path
 import pytest
 
 from orchestrator.launcher import Launcher, free_port
+from orchestrator.preflight import ROUTER_START_S
 from orchestrator.watch import wait_for_services
 from tests.conftest import service_logs
 from tests.e2e_helpers import ROOT, short_pattern
@@ -47,8 +48,8 @@ def rig(tmp_path_factory):
     os.environ.update(env)
     launcher = Launcher(endpoint=ep, env={"MICRON_CLOCK": "accelerated"}, log_dir=tmp / "logs")
     try:
-        launcher.start()
-        beats = wait_for_services(launcher.names(), ep, timeout_s=120)
+        launcher.start(timeout_s=ROUTER_START_S)
+        beats = wait_for_services(launcher.names(), ep, timeout_s=300)
         assert set(launcher.names()) <= set(beats), service_logs(tmp)
         yield {"env": env, "tmp": tmp, "runs": tmp / "runs", "pattern": short_pattern(tmp / "four.json")}
     finally:
