@@ -55,6 +55,7 @@ class MonitorModel:
     clock: Callable[[], float] = time.monotonic
     services: dict[str, Health] = field(default_factory=dict)
     session: m.SessionState | None = None
+    activity: m.SessionProgress | None = None     # what the session is doing and how far it is
     plan: m.Plan | None = None
     ctrl: m.ControllerState | None = None
     device: m.DeviceStatus | None = None
@@ -302,6 +303,7 @@ _HANDLERS: dict[type, Callable[[MonitorModel, m.Message], None]] = {
     m.Heartbeat: MonitorModel._heartbeat,
     m.ServiceStatus: MonitorModel._status,
     m.SessionState: MonitorModel._session,
+    m.SessionProgress: _setter("activity"),
     m.Plan: MonitorModel._plan,
     m.ControllerState: MonitorModel._ctrl,
     m.LaserFire: MonitorModel._fire,
@@ -316,6 +318,6 @@ _HANDLERS: dict[type, Callable[[MonitorModel, m.Message], None]] = {
 
 # the keys a monitor listens to (below the namespace), each decoded as the key table says; not
 # `*/status`, which also matches `device/status` (a DeviceStatus): the heartbeat carries the counts
-KEYS = ("*/heartbeat", "session/state", "session/plan", "controller/state", "device/status",
+KEYS = ("*/heartbeat", "session/state", "session/progress", "session/plan", "controller/state", "device/status",
         "device/cmd/laser", "device/laser/event", "scoring/result", "vision/calibration", "tracker/pose",
         "vision/result")

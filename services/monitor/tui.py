@@ -36,6 +36,10 @@ def session_table(model: MonitorModel) -> Table:
     s = model.session
     phase = s.phase if s is not None else "(no session state yet)"
     t.add_row("phase", Text(phase, style=PHASE_STYLE.get(phase, "bold cyan")))
+    a = model.activity
+    if a is not None and s is not None and a.out_dir == s.out_dir and a.activity:
+        amount = f" {a.done:.0f}/{a.total:.0f} {a.unit}" if a.total else ""
+        t.add_row("doing", a.activity + amount + (f"  {a.note}" if a.note else ""))
     if s is not None and s.scenario:
         t.add_row("scenario", f"{s.scenario}, seed {s.seed}, threshold {s.threshold_um:g} um")
     done, planned = model.progress()

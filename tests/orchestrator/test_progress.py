@@ -95,3 +95,20 @@ def test_tracker_counts_tip_samples_inside_the_program_window_against_the_measur
     assert (snap.activity, snap.unit, snap.done, snap.total) == ("calibration scan", "tip samples", done, 150.0)
     tr.begin("treatment", "targets burnt", total=32)
     assert tr.counts(_ctrl(8, 0, kind="treat", burns=5, planned=32)) == (5.0, 32.0)
+
+
+def test_terminal_monitor_shows_the_sessions_current_activity():
+    from rich.console import Console
+
+    from services.monitor.model import KEYS, MonitorModel
+    from services.monitor.tui import session_table
+
+    assert "session/progress" in KEYS
+    model = MonitorModel()
+    model.on_message(m.SessionState(stamp_ns=1, phase="calibrate", scenario="clamped", seed=1, threshold_um=100.0,
+                                    planned=0, burnt=0, running_mean_um=-1.0, out_dir="/r", detail=""))
+    model.on_message(m.SessionProgress(stamp_ns=1, out_dir="/r", phase="calibrate", activity="calibration scan",
+                                       unit="tip samples", done=120.0, total=450.0, error_um=-1.0, note=""))
+    console = Console(width=120, record=True)
+    console.print(session_table(model))
+    assert "calibration scan 120/450 tip samples" in console.export_text()
