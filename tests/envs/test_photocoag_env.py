@@ -163,3 +163,16 @@ def test_wrapped_controller_burns_the_whole_pattern():
           f"refusals {res['refusals']}")
     assert res["end"] == "done" and res["burnt"] == res["planned"] == 32
     assert res["max_um"] < 100.0 and res["refusals"] == {}
+
+
+def test_fire_into_an_avoidance_zone_is_refused():
+    env = make(time_limit_s=2.0)
+    obs, info = env.reset(seed=2)
+    rig, u = info["rig"], env.unwrapped
+    c = rig["zones_mm"][0]      # the fovea's centre; the workspace's edge leaves the beam inside its disk
+    tip = c + rig["d_lim_mm"] * (rig["rcm_mm"] - c) / np.linalg.norm(rig["rcm_mm"] - c)
+    for _ in range(300):
+        obs, *_ = env.step(np.r_[np.clip((tip - obs["goal_mm"]) / u.max_increment_mm, -1, 1), -1].astype(np.float32))
+    obs, r, term, trunc, info = env.step(np.array([0, 0, 0, 1], np.float32))
+    assert obs["fire_refused"] == 1 and info["refusals"] == {"in_avoidance_zone": 1}
+    assert not term and info["burns_done"] == 0
