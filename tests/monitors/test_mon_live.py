@@ -58,7 +58,7 @@ class Rig:
         for d in self.artifacts:
             d.mkdir(parents=True, exist_ok=True)
         # the recorder would write ~0.5 GB per session here and is not what is tested
-        names = [s.name for s in svc.load()[1] if s.name != "recorder"]
+        names = [s.name for s in svc.load()[1] if s.name != "recorder" and not s.optional]
         self.launcher = Launcher(endpoint=self.endpoint, only=names, log_dir=base / "logs", env={
             "MICRON_CLOCK": "realtime", "MICRON_WEB_PORT": str(self.web_port),
             "MICRON_FOXGLOVE_PORT": str(self.foxglove_port), "MICRON_RUNS_DIR": str(base / "runs")})
@@ -200,7 +200,8 @@ def test_terminal_monitor_quits_on_ctrl_c(rig):
 def _browser():
     from playwright.sync_api import sync_playwright
     if not os.path.exists(CHROMIUM):
-        pytest.fail(f"{CHROMIUM} is missing (tests/setup_system.sh installs Debian's chromium)")
+        pytest.fail(f"{CHROMIUM} is missing: `sudo apt-get install chromium` (Debian's package; `make test` "
+                    "as root installs it)", pytrace=False)
     pw = sync_playwright().start()
     return pw, pw.chromium.launch(executable_path=CHROMIUM, args=CHROMIUM_ARGS)
 
