@@ -80,9 +80,9 @@ services:
     command: [micron, service, web]
     doc: the web monitor (cameras, plan, burns, start / pause / abort), port 8080 or MICRON_WEB_PORT
     publishes: [session/cmd]
-    subscribes: ["*/heartbeat", session/state, session/plan, controller/state, device/status, device/cmd/laser,
-                 device/laser/event, scoring/result, vision/calibration, tracker/pose, vision/result,
-                 device/camera/left, device/camera/right]
+    subscribes: ["*/heartbeat", session/state, session/progress, session/plan, controller/state, device/status,
+                 device/cmd/laser, device/laser/event, scoring/result, vision/calibration, tracker/pose,
+                 vision/result, device/camera/left, device/camera/right]
     compose:
       environment: {MICRON_WEB_HOST: 0.0.0.0, MICRON_RUNS_DIR: /app/runs}
       ports: ["127.0.0.1:8080:8080"]
@@ -115,5 +115,6 @@ clients:
     publishes: ["**"]
   - name: monitor
     doc: "`micron monitor` and examples/monitor.py: read-only views"
-    subscribes: ["*/heartbeat", session/state, session/plan, controller/state, device/status, device/cmd/laser,
-                 device/laser/event, scoring/result, vision/calibration, tracker/pose, vision/result]
+    subscribes: ["*/heartbeat", session/state, session/progress, session/plan, controller/state, device/status,
+                 device/cmd/laser, device/laser/event, scoring/result, vision/calibration, tracker/pose,
+                 vision/result]
