@@ -18,7 +18,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from orchestrator import session_cli
+from orchestrator.cli import session as session_cli
 
 CLK_TCK = os.sysconf("SC_CLK_TCK")
 POLL_S = 0.25

@@ -73,8 +73,7 @@ class ControllerNode:
         node.subscribe("session/state", lambda s: self.core.set_phase(s.phase))
         node.liveliness_token("lockstep/controller")
         prefix = node.key("lockstep/")
-        node._declared.append(node.session.liveliness().declare_subscriber(
-            node.key("lockstep/*"), lambda s: self._token(s, prefix), history=True))
+        node.watch_liveliness("lockstep/*", lambda s: self._token(s, prefix))
 
     def _reset_world(self) -> None:
         """A new device clock (a simulator reset): nothing of the old run carries over."""
@@ -250,6 +249,11 @@ class ControllerNode:
 
     def start(self, msg: m.ControllerProgram, stamp_ns: int) -> None:
         self.queued.popleft()
+        if msg.kind in ("pause", "resume"):
+            # acts on the running program, which stays this state's program (its id, its progress)
+            (self.core.pause if msg.kind == "pause" else self.core.resume)(stamp_ns)
+            self.publish_state(force=True)
+            return
         self.program_msg = msg
         if msg.calibration_id >= 0:
             self.core.set_calibration(self.calibrations[msg.calibration_id].tip_offset_mm)

@@ -9,7 +9,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Transcode a recording: for Foxglove (JSON + JSON schema, CompressedImage, the 3D scene) or as a ROS 2 bag (CDR)."""
     from services.recorder.reading import NotMcap
 
-    from orchestrator.progress import Progress
+    from orchestrator.cli.progress import Progress
     try:
         with Progress(sys.stderr) as progress:
             def on_progress(done: int, total: int) -> None:
@@ -18,7 +18,7 @@ def cmd_export(args: argparse.Namespace) -> int:
             if args.ros2:
                 from services.export.ros2_mcap import export_ros2
                 stats = export_ros2(args.input, args.output, jpeg_quality=args.jpeg_quality,
-                                    compression=args.compression, pose_hz=args.pose_hz)
+                                    compression=args.compression, pose_hz=args.pose_hz, on_progress=on_progress)
             else:
                 from services.export.foxglove_mcap import export_foxglove
                 stats = export_foxglove(args.input, args.output, jpeg_quality=args.jpeg_quality,
