@@ -103,6 +103,7 @@ class Ros2Mapper:
         self.jpeg_quality = jpeg_quality
         self.pose_period_ns, self.image_period_ns = pose_period_ns, image_period_ns
         self._last_pose_ns = -1 << 62
+        self._last_goal_ns = -1 << 62
         self._last_image_ns: dict[str, int] = {}
         self._last_op: tuple | None = None
 
@@ -113,18 +114,19 @@ class Ros2Mapper:
         out: list[RosMessage] = []
         if isinstance(msg, m.AsapPose):
             ns = self.clock.stamp(msg.stamp_ns, wall_ns, driving=True)
-            if ns - self._last_pose_ns >= self.pose_period_ns:
+            if self._due(ns, self._last_pose_ns, self.pose_period_ns):
                 self._last_pose_ns = ns
                 out += self._poses(ns)
         elif isinstance(msg, m.CameraFrame):
             ns = self.clock.stamp(msg.stamp_ns, wall_ns)
             last = self._last_image_ns.get(msg.camera, -1 << 62)
-            if ns - last >= self.image_period_ns:
+            if self._due(ns, last, self.image_period_ns):
                 self._last_image_ns[msg.camera] = ns
                 out += self._image(msg, ns)
         elif isinstance(msg, m.Goal):
-            if not msg.hold:
-                ns = self.clock.stamp(msg.stamp_ns, wall_ns)
+            ns = self.clock.stamp(msg.stamp_ns, wall_ns)
+            if not msg.hold and self._due(ns, self._last_goal_ns, self.pose_period_ns):
+                self._last_goal_ns = ns
                 d = np.asarray(msg.tip_mm, float) - np.asarray(msg.rcm_mm, float)
                 q = _q_z_along(d) if np.linalg.norm(d) > 1e-9 else IDENTITY_Q
                 out.append(self._msg("tip/setpoint_cp", t.POSE, t.pose_stamped(ns, WORLD, np.asarray(msg.tip_mm) * MM, q), ns))
@@ -171,10 +173,16 @@ class Ros2Mapper:
             out.append(self._msg("session/state", t.SESSION_STATE, ss, ns))
             out += self.operating_state(ns, force=False)
         elif isinstance(msg, m.DeviceStatus):
-            out += self.operating_state(self.clock.now(wall_ns), force=True)
+            out += self.operating_state(self.clock.now(wall_ns), force=False)   # on change (the service repeats it)
         return out
 
     # ------------------------------------------------------------ pieces
+
+    @staticmethod
+    def _due(ns: int, last: int, period_ns: int) -> bool:
+        """At most one per period, with a little slack (5 %, at most 1 ms): 30 Hz frames stamped to the ns
+        pass a 15 fps cap every other frame, not every third; 1 kHz poses a 100 Hz cap every tenth."""
+        return period_ns <= 0 or ns - last >= period_ns - min(period_ns // 20, 1_000_000)
 
     def _msg(self, rel_topic: str, typ: str, msg, ns: int) -> RosMessage:
         topic = rel_topic if rel_topic.startswith("/") else f"{self.prefix}/{rel_topic}"

@@ -53,13 +53,15 @@ async def _client(port: int, publish) -> dict:
         await asyncio.sleep(1.0)        # the bridge subscribes the scene's inputs on the first watcher
         publish()
         end = time.monotonic() + 15
-        # calibration, surface (static frames) and then the first pose: three transforms messages
-        while time.monotonic() < end and not (len(got["messages"].get("3d/transforms", ())) >= 3
-                                              and "3d/scene" in got["messages"]):
+        tf_decode, moving = _decoder(channels["3d/transforms"]), False
+        # until the pose's transforms came (the static frames come first, and again each second)
+        while time.monotonic() < end and not (moving and "3d/scene" in got["messages"]):
             data = await asyncio.wait_for(ws.recv(), 10)
             if isinstance(data, bytes) and data[0] == 1:
                 sub_id, _log_ns = struct.unpack_from("<IQ", data, 1)
                 got["messages"].setdefault(ids[sub_id], []).append(data[13:])
+                if sub_id == 1:
+                    moving |= any(t.child_frame_id == "handle" for t in tf_decode(data[13:]).transforms)
     return got
 
 
