@@ -180,7 +180,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from orchestrator.session_cli import format_row
+    from orchestrator.report import format_row
 
     try:
         path = resolve(args.run, Path(args.dir))
@@ -194,9 +194,9 @@ def cmd_show(args: argparse.Namespace) -> int:
         print(f"row       {format_row(r)}")
     else:
         print(f"row       {row_text(run)}")
-    pictures = sorted(path.glob("*.png"))
-    if r and r.get("postop_png") and Path(r["postop_png"]) not in pictures:
-        pictures.insert(0, Path(r["postop_png"]))
+    pictures = sorted(p.resolve() for p in path.glob("*.png"))
+    if r and r.get("postop_png") and Path(r["postop_png"]).resolve() not in pictures:
+        pictures.insert(0, Path(r["postop_png"]).resolve())
     for i, pic in enumerate(pictures):
         print(f"{'pictures' if i == 0 else '':<9} {pic}")
     mcap = path / "session.mcap"
@@ -249,8 +249,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from orchestrator.launcher import Launcher
-    from orchestrator.watch import wait_for_services
+    from orchestrator.cli.launcher import Launcher
+    from orchestrator.cli.watch import wait_for_services
 
     try:
         path = resolve(args.run, Path(args.dir))
@@ -262,16 +262,29 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"runs: {path} has no recording (session.mcap)", file=sys.stderr)
         return 2
     endpoint = args.endpoint
-    launcher = Launcher(endpoint=endpoint, only=["web"])
+    from orchestrator.cli.launcher import endpoint_port
+    from orchestrator.preflight import port_in_use
+    host, port = endpoint_port(endpoint)
+    if port_in_use(host, port):
+        # a recording played into a live rig would mix its poses and frames with the rig's own
+        print(f"runs replay: something already listens on {endpoint} (a running rig?); replay on a free port: "
+              f"MICRON_ZENOH_CONNECT=tcp/{host}:PORT MICRON_ZENOH_LISTEN=tcp/{host}:PORT micron runs replay ...",
+              file=sys.stderr)
+        return 2
+    import tempfile
+    logs = Path(tempfile.mkdtemp(prefix="micron-replay-"))
+    launcher = Launcher(endpoint=endpoint, only=["web"], log_dir=logs)
+    print(f"runs replay: starting a router and the web monitor (logs in {logs})", flush=True)
     try:
-        launcher.start()
+        launcher.start(timeout_s=45.0)
     except RuntimeError as exc:
         print(f"runs replay: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
     try:
-        if "web" not in wait_for_services(["web"], endpoint, timeout_s=30):
-            print("runs replay: the web monitor did not start (see `micron service web`)", file=sys.stderr)
+        if "web" not in wait_for_services(["web"], endpoint, timeout_s=120):
+            print(f"runs replay: the web monitor sent no heartbeat in 120 s (its log: {logs / 'web.log'})",
+                  file=sys.stderr)
             return 2
         port = os.environ.get("MICRON_WEB_PORT", "8080")
         print(f"runs replay: open http://127.0.0.1:{port} ; playing {mcap} at rate {args.rate:g}; Ctrl-C stops",
