@@ -29,6 +29,7 @@ from tests.e2e_helpers import ROOT, short_pattern
 
 pytestmark = pytest.mark.slow
 CONTROL = re.compile(r"\x1b|\r")
+SESSION_S = 900      # a four-target quick session takes ~1 min on a loaded shared machine, once 5+
 
 
 def micron_cmd() -> list[str]:
@@ -60,10 +61,10 @@ def rig(tmp_path_factory):
 
 def session_args(rig, name: str) -> list[str]:
     return ["session", "--scenario", "clamped", "--seed", "3", "--pattern", str(rig["pattern"]),
-            "--out", str(rig["runs"] / name), "--timeout", "300"]
+            "--out", str(rig["runs"] / name), "--timeout", str(SESSION_S)]
 
 
-def run_in_pty(argv: list[str], env: dict, timeout_s: float = 300.0) -> tuple[int, str]:
+def run_in_pty(argv: list[str], env: dict, timeout_s: float = SESSION_S + 60) -> tuple[int, str]:
     """Run with stdout and stderr on a pseudo-terminal 120 columns wide; (exit code, all it wrote)."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 120, 0, 0))
@@ -85,7 +86,11 @@ def run_in_pty(argv: list[str], env: dict, timeout_s: float = 300.0) -> tuple[in
                 chunks.append(data)
             elif proc.poll() is not None:
                 break
-        code = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
+        try:
+            code = proc.wait(timeout=max(1.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            pytest.fail(f"micron session did not end within {timeout_s:.0f} s; it wrote:\n"
+                        + b"".join(chunks).decode(errors="replace")[-2000:])
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -114,7 +119,7 @@ def test_session_into_a_file_writes_plain_lines_without_control_codes(rig, tmp_p
     t0 = time.monotonic()
     with open(log, "w") as f:
         proc = subprocess.run(micron_cmd() + session_args(rig, "20260101-000002-clamped-s3"), cwd=ROOT, env=env,
-                              stdout=f, stderr=subprocess.STDOUT, timeout=300)
+                              stdout=f, stderr=subprocess.STDOUT, timeout=SESSION_S + 60)
     wall = time.monotonic() - t0
     text = log.read_text()
     assert proc.returncode == 0, text[-3000:]
