@@ -29,7 +29,7 @@ from tests.e2e_helpers import ROOT, short_pattern
 
 pytestmark = pytest.mark.slow
 CONTROL = re.compile(r"\x1b|\r")
-SESSION_S = 900      # a four-target quick session takes ~1 min on a loaded shared machine, once 5+
+SESSION_S = 900      # a four-target quick session: 46-101 s here at load 35, over 300 s at load 90
 
 
 def micron_cmd() -> list[str]:
