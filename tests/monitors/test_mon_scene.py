@@ -16,7 +16,7 @@ from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from orchestrator.cli import main as micron
-from orchestrator.launcher import free_port
+from orchestrator.cli.launcher import free_port
 from services import zconfig
 from tests.conftest import service_logs
 from tests.ros2.ros2_helpers import NS, make_recording

@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 
-from orchestrator.progress import Progress, RateEstimate, format_duration
+from orchestrator.cli.progress import Progress, RateEstimate, format_duration
 from orchestrator.session_progress import ProgressTracker
 from protocol import messages as m
 

@@ -21,9 +21,9 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator.launcher import Launcher, free_port
-from orchestrator.preflight import ROUTER_START_S
-from orchestrator.watch import wait_for_services
+from orchestrator.cli.launcher import Launcher, free_port
+from orchestrator.cli.preflight import ROUTER_START_S
+from orchestrator.cli.watch import wait_for_services
 from tests.conftest import service_logs
 from tests.e2e_helpers import ROOT, short_pattern
 

@@ -180,7 +180,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from orchestrator.session_cli import format_row
+    from orchestrator.report import format_row
 
     try:
         path = resolve(args.run, Path(args.dir))
@@ -249,8 +249,8 @@ def cmd_replay(args: argparse.Namespace) -> int:
     import signal
     import threading
 
-    from orchestrator.launcher import Launcher
-    from orchestrator.watch import wait_for_services
+    from orchestrator.cli.launcher import Launcher
+    from orchestrator.cli.watch import wait_for_services
 
     try:
         path = resolve(args.run, Path(args.dir))
@@ -262,7 +262,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"runs: {path} has no recording (session.mcap)", file=sys.stderr)
         return 2
     endpoint = args.endpoint
-    from orchestrator.launcher import endpoint_port
+    from orchestrator.cli.launcher import endpoint_port
     from orchestrator.preflight import port_in_use
     host, port = endpoint_port(endpoint)
     if port_in_use(host, port):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import threading
 
-from orchestrator.progress import Progress
+from orchestrator.cli.progress import Progress
 from protocol import messages as m
 
 
