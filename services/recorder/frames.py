@@ -9,17 +9,17 @@ frames (docs/performance.md): raw + zstd level 1 is 0.48 of the raw size; PNG le
 A frame is decoded into its CameraFrame, its pixels encoded, and the message encoded again with
 `encoding` set to the format: `CameraFrame.image()` returns the same pixels, bit for bit, so readers
 (reprocess, replay, export) do not care. Both formats are ones Foxglove's CompressedImage reads.
-Order is kept: a message waits behind the frames received before it. The encoder threads run at a
-lower priority (nice +10) so that they take the cycles the session leaves (encoding costs ~2 CPU s per
-simulated second, as much as the device itself); when they fall behind by more than `max_backlog`
-frames, or when the file closes, a frame is stored raw rather than waited for (counted, not lost).
+Order is kept: a message waits behind the frames received before it. Encoding costs ~2 CPU s per
+simulated second, as much as the device itself; when the encoders fall behind by more than
+`max_backlog` frames, or when the file closes, a frame is stored raw rather than waited for (counted,
+not lost). The encoder threads keep the recorder's priority: a thread at nice +10 that holds the GIL can stall
+the recorder's own thread on a loaded machine (priority inversion); with niced encoders the recorder
+twice missed the launcher's 8 s between SIGTERM and SIGKILL in real-time runs where a raw one did not.
 """
 from __future__ import annotations
 
 import dataclasses
 import io
-import os
-import threading
 import time
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -76,17 +76,6 @@ class FrameStats:
     cpu_s: float = 0.0         # encoder threads' CPU
 
 
-ENCODER_NICE = 10
-
-
-def _lower_priority() -> None:
-    """This thread only (Linux: a thread id is a PRIO_PROCESS target); elsewhere nothing changes."""
-    try:
-        os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), ENCODER_NICE)
-    except (OSError, AttributeError):
-        pass
-
-
 class OrderedEncoder:
     """Frames encoded on worker threads, every message handed on in the order it was received."""
 
@@ -94,8 +83,7 @@ class OrderedEncoder:
         if fmt not in FORMATS or fmt == "raw":
             raise ValueError(f"frame format {fmt!r}: one of png, webp")
         self.fmt, self.write, self.max_backlog = fmt, write, max_backlog
-        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="frame-encoder",
-                                       initializer=_lower_priority)
+        self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="frame-encoder")
         self.queue: deque[tuple[str, Future | bytes, int, bytes]] = deque()
         self.pending_frames = 0
         self.stats = FrameStats()
