@@ -95,9 +95,9 @@ services:
       ports: ["127.0.0.1:8765:8765"]
 clients:
   - name: cli
-    doc: "`micron session`, `calibrate`, `bench`, `status`, `sim rate`: start and watch a session; `calibrate` also reads truth to print beside the estimate"
+    doc: "`micron session`, `calibrate`, `bench`, `status`, `sim rate`: start and watch a session (`calibrate` reads truth beside the estimate as the scoring identity)"
     publishes: [session/cmd]
-    subscribes: [session/state, "*/heartbeat", vision/result, sim/truth/state, device/asap/pose, device/camera/left]
+    subscribes: [session/state, "*/heartbeat", router/status, vision/result, device/asap/pose, device/camera/left]
   - name: replay
     doc: "`micron replay`: republishes a recording's keys (commands only with --commands)"
     publishes: ["**"]

@@ -31,6 +31,7 @@ from protocol import keys as K
 from protocol import messages as m
 from protocol.codec import DecodeError, Message
 from services import zconfig
+from services.security.credentials import IDENTITIES, identity_of
 
 log = logging.getLogger("micron")
 
@@ -43,7 +44,7 @@ class _Stop:
 
 class Node:
     def __init__(self, name: str, *, ns: str | None = None, connect: str | None = None,
-                 heartbeat_s: float = 1.0):
+                 heartbeat_s: float = 1.0, identity: str | None = None):
         self.name = name
         self.ns = ns or K.namespace()
         self.started = time.monotonic()
@@ -61,7 +62,10 @@ class Node:
             self.decl: graph.ServiceDecl | None = graph.find(name)
         except KeyError:
             self.decl = None
-        self.session = zconfig.open_client(connect)
+        # a service runs as its own identity (services/security/credentials.py), a test's probe as the caller's
+        ident = identity_of(name)
+        self.identity = identity or (ident if ident in IDENTITIES else zconfig.default_identity())
+        self.session = zconfig.open_client(connect, self.identity)
         self._hb_thread = threading.Thread(target=self._heartbeat_loop, name=f"{name}-heartbeat", daemon=True)
 
     # ------------------------------------------------------------ declarations

@@ -17,6 +17,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from protocol import graph as svc
+from services import zconfig
+from services.security import credentials
 
 log = logging.getLogger("micron.launcher")
 
@@ -91,6 +93,8 @@ class Launcher:
 
     def start(self, router: bool = True, timeout_s: float = 15.0) -> None:
         router_cmd, services = svc.load()
+        if zconfig.secured():   # made once, before any process looks for them
+            credentials.ensure()
         if router:
             self._spawn("router", router_cmd)
             host, port = endpoint_port(self.endpoint)

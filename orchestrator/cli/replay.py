@@ -32,6 +32,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
+    if zconfig.secured():
+        # only the device writes device/**, only the controller goals: a secured rig refuses a replay
+        print("replay: a secured router refuses replayed keys; replay into a router of its own: "
+              "MICRON_SECURITY=off micron router --listen tcp/127.0.0.1:7450, then "
+              "MICRON_SECURITY=off micron replay FILE --endpoint tcp/127.0.0.1:7450", file=sys.stderr)
+        return 2
     session = zconfig.open_client(args.endpoint)
     # declared up front: a first put should not pay for a declaration and arrive late
     publishers = {player.key_for(t): session.declare_publisher(player.key_for(t)) for t in topics}

@@ -10,8 +10,14 @@ from protocol import graph
 
 def cmd_service(args: argparse.Namespace) -> int:
     """Run one declared service in this process (what compose and the launcher call)."""
+    from services.zconfig import CredentialError
+
     decl = graph.find(args.name)
-    code = decl.main()(args.rest)
+    try:
+        code = decl.main()(args.rest)
+    except CredentialError as exc:   # one line a person can act on, not a traceback
+        print(f"micron service {args.name}: {exc}", file=sys.stderr)
+        code = 2
     sys.stdout.flush()
     sys.stderr.flush()
     os._exit(code or 0)  # zenoh's runtime threads must not keep the process alive

@@ -40,7 +40,7 @@ class TruthWatch:
         return cb
 
     def __enter__(self) -> "TruthWatch":
-        self.session = zconfig.open_client(self.endpoint)
+        self.session = zconfig.open_client(self.endpoint, identity="scoring")   # truth is scoring's alone
         self.subs = [self.session.declare_subscriber(K.key("sim/truth/state"), self._on(m.SimTruth, self.truth)),
                      self.session.declare_subscriber(K.key("vision/result"), self._on(m.VisionResult, self.vision))]
         return self

@@ -69,7 +69,7 @@ def run(args: argparse.Namespace) -> int:
 
     console = Console()
     header = f"micron monitor: {ns} via {args.endpoint}"
-    session = zconfig.open_client(args.endpoint)
+    session = zconfig.open_client(args.endpoint, identity="monitor")
     subs = [session.declare_subscriber(K.key(rel, ns), subscriber(rel)) for rel in KEYS]
     deadline = time.monotonic() + args.seconds if args.seconds else None
     # Ctrl-C only raises a flag the loop reads each refresh: a KeyboardInterrupt raised wherever the

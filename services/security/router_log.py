@@ -1,0 +1,80 @@
+"""Counting what the router refuses. Zenoh drops a refused message without telling anyone; its access
+control says so only in its trace log (per message: "<zid> is unauthorized to Put (ingress) on <key>").
+The router process points that log, which zenoh writes to standard output, into a pipe and counts the
+refused puts and deletes here by identity and key; every other line goes on to the real standard output.
+
+The text is zenoh 1.10's (pyproject pins <1.11); tests/security checks that the count moves.
+"""
+from __future__ import annotations
+
+import os
+import re
+import sys
+import threading
+from collections import Counter
+
+LOG_DIRECTIVE = "warn,zenoh::net::routing::interceptor::access_control=trace"
+_ANSI = re.compile(rb"\x1b\[[0-9;]*m")
+_SUBJECT = re.compile(rb"access_control: ([0-9a-f]+) on (\S+) is")
+_REFUSED = re.compile(rb"([0-9a-f]+) is unauthorized to (Put|Delete|Query|Reply) \(ingress\) on (\S+)")
+_NAME = re.compile(rb"(?:Username|CertCommonName)\(([^)]*)\)")
+
+
+class RefusalTap:
+    def __init__(self) -> None:
+        self.refused: Counter = Counter()       # "identity message key" -> count
+        self.lock = threading.Lock()
+        self.who: dict[bytes, str] = {}         # zid -> identity
+        self._thread: threading.Thread | None = None
+        self._prev: tuple[bytes, bytes, bytes] | None = None
+
+    def feed_line(self, line: bytes) -> bool:
+        """Count one log line; False when it is not the access control's (then it is passed on)."""
+        if b"access_control" not in line:
+            return False
+        line = _ANSI.sub(b"", line)
+        m = _SUBJECT.search(line)
+        if m and m.group(1) not in self.who:
+            names = _NAME.findall(m.group(2))
+            self.who[m.group(1)] = names[0].decode(errors="replace") if names else "unauthenticated"
+        r = _REFUSED.search(line)
+        prev, self._prev = self._prev, (r.group(1), r.group(2), r.group(3)) if r else None
+        if r and r.group(2) in (b"Put", b"Delete"):
+            # When a key is first declared, zenoh decides every kind at once (Query, Reply, Put, Delete, ...
+            # in that order) without a message: a Put after a Reply, a Delete after a Put on one key is that.
+            burst = prev is not None and prev[0] == r.group(1) and prev[2] == r.group(3) and \
+                prev[1] == (b"Reply" if r.group(2) == b"Put" else b"Put")
+            if b"Using cached result" in line or not burst:
+                who = self.who.get(r.group(1), r.group(1).decode()[:8])
+                with self.lock:
+                    self.refused[f"{who} {r.group(2).decode().lower()} {r.group(3).decode(errors='replace')}"] += 1
+        return True
+
+    def snapshot(self) -> dict[str, int]:
+        with self.lock:
+            return dict(self.refused)
+
+    def start(self) -> None:
+        """Redirect fd 1 into the tap (before zenoh's log is initialised); Python's stdout keeps the real one."""
+        real = os.dup(1)
+        r, w = os.pipe()
+        os.dup2(w, 1)
+        os.close(w)
+        sys.stdout = os.fdopen(real, "w", buffering=1)
+        out = os.fdopen(os.dup(real), "wb", buffering=0)
+
+        def pump() -> None:
+            rest = b""
+            with os.fdopen(r, "rb", buffering=0) as pipe:
+                while True:
+                    chunk = pipe.read(1 << 16)
+                    if not chunk:
+                        return
+                    lines = (rest + chunk).split(b"\n")
+                    rest = lines.pop()
+                    passed = [ln for ln in lines if not self.feed_line(ln)]
+                    if passed:
+                        out.write(b"\n".join(passed) + b"\n")
+
+        self._thread = threading.Thread(target=pump, name="router-log", daemon=True)
+        self._thread.start()
