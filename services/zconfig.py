@@ -93,7 +93,8 @@ def router_config(listen: str | None = None, ns: str | None = None) -> zenoh.Con
     from protocol import keys as K
     from services.security import acl
 
-    folder = C.router_folder(C.ensure())
+    flat = os.environ.get("MICRON_CREDENTIALS")   # a container's secrets: the router's files only
+    folder = Path(flat) if flat else C.router_folder(C.ensure())
     tls = any(e.startswith("tls/") for e in endpoints)
     conf.insert_json5("transport/auth/usrpwd", json.dumps({"dictionary_file": str(folder / "usrpwd.txt")}))
     if tls:

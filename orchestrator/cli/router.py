@@ -1,9 +1,11 @@
 """`micron router`: a Zenoh router inside zenoh-python (no zenohd binary needed locally).
 
 Secured (the default, MICRON_SECURITY), it creates the credentials on first start, authenticates
-every client and enforces the permissions generated from the graph (services/security/acl.py); it
-publishes `router/heartbeat` and `router/status` with what it refused, by identity and key, which
-`micron status` prints.
+every client and enforces the permissions generated from the graph (services/security/acl.py). It
+publishes `router/heartbeat` and `router/status`; with MICRON_ROUTER_AUDIT=1 (the default; `micron
+session` turns it off for its own accelerated set) the status counts what it refused, by identity and
+key, which `micron status` prints. Counting reads zenoh's per-message trace log, which costs the
+lockstep round trip about 2x (services/security/bench.py): enforcement itself costs nothing measurable.
 """
 from __future__ import annotations
 
@@ -31,7 +33,7 @@ def cmd_router(args: argparse.Namespace) -> int:
         print(f"router: {exc}", file=sys.stderr)
         return 2
     tap = None
-    if zconfig.secured():
+    if zconfig.secured() and os.environ.get("MICRON_ROUTER_AUDIT", "1") != "0":
         tap = RefusalTap()
         tap.start()
         zenoh.init_log_from_env_or(LOG_DIRECTIVE)
@@ -40,7 +42,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     session = zenoh.open(conf)
     secured = "secured: usernames" + (" and mutual TLS" if "tls/" in conf.get_json("listen/endpoints") else "") \
-        + ", access control from the graph" if tap else "NOT SECURED (MICRON_SECURITY=off)"
+        + ", access control from the graph" + (", refusals counted" if tap else "") \
+        if zconfig.secured() else "NOT SECURED (MICRON_SECURITY=off)"
     print(f"router: listening on {conf.get_json('listen/endpoints')}, {secured}", flush=True)
     started = time.monotonic()
     ns = K.namespace()
@@ -52,7 +55,7 @@ def cmd_router(args: argparse.Namespace) -> int:
                 uptime_s=time.monotonic() - started, wall_ns=time.time_ns(),
                 rejected=sum(refused.values())).encode())
             session.put(K.key("router/status", ns), m.ServiceStatus(
-                service="router", rejected_by_key=refused, last_error="", stats={"secured": bool(tap)}).encode())
+                service="router", rejected_by_key=refused, last_error="", stats={"secured": zconfig.secured(), "audit": bool(tap)}).encode())
     finally:
         session.close()
     os._exit(0)  # zenoh's runtime threads must not keep the process alive

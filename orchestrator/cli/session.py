@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from datetime import datetime
@@ -124,7 +125,9 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
     if not running_orchestrator(endpoint):
         launcher = Launcher(endpoint=endpoint, log_dir=out / "logs",
                             env={"MICRON_CLOCK": "realtime" if args.realtime else "accelerated",
-                                 "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed)})
+                                 "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed),
+                                 # its own set, accelerated: the router enforces, counting would halve the lockstep
+                                 "MICRON_ROUTER_AUDIT": os.environ.get("MICRON_ROUTER_AUDIT", "0")})
         launcher.start()
         names = launcher.names()
         beats = wait_for_services(names, endpoint, timeout_s=60)

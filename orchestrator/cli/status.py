@@ -30,12 +30,16 @@ def router_refusals(endpoint: str, seconds: float) -> dict[str, int] | None:
         while not got and time.monotonic() < deadline:
             time.sleep(0.05)
         sub.undeclare()
-    return got[-1].rejected_by_key if got else None
+    if not got:
+        return None
+    return got[-1].rejected_by_key if got[-1].stats.get("audit", True) else {"audit": False}
 
 
 def print_refusals(refused: dict[str, int] | None) -> None:
     if refused is None:
         print("router: no status heard (an older router, or not `micron router`)")
+    elif refused.get("audit") is False:
+        print("router: refusals enforced, not counted (start the router with MICRON_ROUTER_AUDIT=1 to count them)")
     elif not refused:
         print("router: refused nothing")
     else:

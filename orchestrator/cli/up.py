@@ -2,12 +2,14 @@
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
 from pathlib import Path
 
 from orchestrator.cli.flags import add_connection_flags
+from services import zconfig
 
 
 def cmd_up(args: argparse.Namespace) -> int:
@@ -28,6 +30,10 @@ def cmd_up(args: argparse.Namespace) -> int:
         if missing:
             print(f"up: no heartbeat from {', '.join(missing)}", file=sys.stderr)
             code = 1
+        if zconfig.secured() and not code and "web" in launcher.names():
+            from services.security import credentials
+            port = os.environ.get("MICRON_WEB_PORT", "8080")
+            print(f"up: web monitor http://127.0.0.1:{port}/?token={credentials.web_token()}", flush=True)
         if args.check or code:
             return code
         print("up: running; Ctrl-C stops every service", flush=True)

@@ -105,7 +105,7 @@ class BridgeNode:
         try:
             self.server = foxglove.start_server(name=f"micron {self.node.ns}", host=self.args.host,
                                                 port=self.args.port, server_listener=Listener(self.node, self.on_watch),
-                                                supported_encodings=["json"])
+                                                capabilities=[])   # read-only: no client publish, no services
             self.node.stats["server"] = f"ws://{self.args.host}:{self.server.port}"
             log.info("foxglove: serving %d channels on ws://%s:%d", len(self.bridge.relays), self.args.host,
                      self.server.port)

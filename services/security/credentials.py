@@ -192,3 +192,8 @@ def _create(root: Path, router_names: tuple[str, ...]) -> None:
     _write(root / "router" / "usrpwd.txt", "\n".join(lines) + "\n")
     for d in [root, *(p for p in root.rglob("*") if p.is_dir())]:
         os.chmod(d, 0o700)
+
+
+if __name__ == "__main__":   # `python -m services.security.credentials`: make them (e.g. before compose)
+    folder = ensure()
+    print(f"credentials in {folder} (owner only); web monitor token: {web_token(folder)}")

@@ -70,8 +70,13 @@ class RefusalTap:
                     chunk = pipe.read(1 << 16)
                     if not chunk:
                         return
-                    lines = (rest + chunk).split(b"\n")
-                    rest = lines.pop()
+                    data = rest + chunk
+                    cut = data.rfind(b"\n") + 1
+                    data, rest = data[:cut], data[cut:]
+                    # the common case, every line an authorised message: decided in C, not line by line
+                    if b"unauthorized" not in data and data.count(b"\n") == data.count(b"access_control:"):
+                        continue
+                    lines = data.split(b"\n")[:-1]
                     passed = [ln for ln in lines if not self.feed_line(ln)]
                     if passed:
                         out.write(b"\n".join(passed) + b"\n")

@@ -30,6 +30,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from protocol import messages as m
+from services.web.guard import Guard, GuardMiddleware
 
 STATIC = Path(__file__).resolve().parent / "static"
 SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
@@ -170,8 +171,11 @@ async def _until_closed(ws: WebSocket) -> None:
         return
 
 
-def create_app(hub: Hub) -> FastAPI:
+def create_app(hub: Hub, guard: Guard | None = None) -> FastAPI:
+    """`guard`: the token, Host and Origin checks (services/web/guard.py) every request passes first."""
     app = FastAPI(title="micron web monitor", docs_url=None, redoc_url=None, openapi_url=None)
+    if guard is not None:
+        app.add_middleware(GuardMiddleware, guard=guard)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
 
     @app.get("/")

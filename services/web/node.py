@@ -2,6 +2,8 @@
 
     micron service web [--host 127.0.0.1] [--port 8080] [--fps 15] [--width 400]
 
+The page asks for the token `micron up` prints (http://127.0.0.1:8080/?token=...) and checks Host and
+Origin (services/web/guard.py); MICRON_WEB_ALLOWED_HOSTS adds names it answers to beside loopback's.
 Environment: MICRON_WEB_HOST, MICRON_WEB_PORT, MICRON_WEB_FPS, MICRON_WEB_WIDTH, MICRON_RUNS_DIR
 (where sessions started from the page write, default ./runs). The cameras are subscribed only while
 a page is open, decimated to `fps` before they are decoded and downscaled to `width` px before JPEG
@@ -30,7 +32,10 @@ from services.export import images
 from services.monitor.model import KEYS, MonitorModel
 from services.monitor.rate import RateCap
 from services.node import Node, serve
+from services import zconfig
+from services.security import credentials
 from services.web.app import CAMERAS, Hub, create_app, session_command
+from services.web.guard import LOOPBACK_NAMES, Guard
 
 log = logging.getLogger("micron.web")
 RETRY_S = 5.0
@@ -49,6 +54,15 @@ def parse(argv: list[str]) -> argparse.Namespace:
     p.add_argument("--quality", type=int, default=70, help="JPEG quality")
     p.add_argument("--runs-dir", default=env("MICRON_RUNS_DIR", "runs"))
     return p.parse_args(argv)
+
+
+def make_guard(host: str) -> Guard:
+    """The token when secured (missing: CredentialError, one line), and the names this page answers to."""
+    names = list(LOOPBACK_NAMES)
+    if host not in ("0.0.0.0", "::", ""):
+        names.append(host.lower())
+    names += [h.strip().lower() for h in os.environ.get("MICRON_WEB_ALLOWED_HOSTS", "").split(",") if h.strip()]
+    return Guard(credentials.web_token() if zconfig.secured() else None, tuple(dict.fromkeys(names)))
 
 
 class Event:
@@ -103,7 +117,7 @@ class WebNode:
         for rel in KEYS:
             node.subscribe(rel, self.on_message)
         self.hub = Hub(self.snapshot, self.command, self.clients_changed)
-        self.http = HttpServer(create_app(self.hub), args.host, args.port)
+        self.http = HttpServer(create_app(self.hub, make_guard(args.host)), args.host, args.port)
         self.cameras: dict[str, zenoh.Subscriber] = {}
         self.caps = {c: RateCap(args.fps) for c in CAMERAS}
         self.received = {c: 0 for c in CAMERAS}   # camera samples heard, before the rate cap

@@ -132,7 +132,7 @@ class _FakeSession:
 
 def test_node_refuses_a_key_its_service_does_not_list(monkeypatch):
     from services import node as node_mod
-    monkeypatch.setattr(node_mod.zconfig, "open_client", lambda connect=None: _FakeSession())
+    monkeypatch.setattr(node_mod.zconfig, "open_client", lambda connect=None, identity=None: _FakeSession())
     vision = node_mod.Node("vision")
     try:
         vision.subscribe("device/camera/left", lambda msg: None)           # listed: declared

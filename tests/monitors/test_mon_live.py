@@ -234,7 +234,8 @@ def test_a_session_started_watched_and_aborted_from_the_web_page(rig):
         page = browser.new_page(viewport={"width": 1500, "height": 1000})
         errors: list[str] = []
         page.on("pageerror", lambda e: errors.append(str(e)))
-        page.goto(rig.url)
+        from services.security.credentials import web_token
+        page.goto(f"{rig.url}?token={web_token()}")   # the address `micron up` prints
         st = _wait_page(page, lambda s: s["frames"]["left"] > 5 and s["frames"]["right"] > 5, 20)
         assert st["frames"]["left"] > 5 and st["frames"]["right"] > 5, f"no frames on the page: {st}\n{rig.logs()}"
 
