@@ -43,6 +43,27 @@ def _type(spec: Spec) -> str:
     return t + (" or null" if spec.optional else "")
 
 
+def _permissions() -> list[str]:
+    """The router's access control, as generated from the graph (services/security/acl.py)."""
+    from services.security import acl
+    from services.security.credentials import IDENTITIES, SERVICE_IDENTITY
+
+    out = ["## Who may do what (the router's access control)", "",
+           "Every process connects as one identity (" + ", ".join(f"`{i}`" for i in IDENTITIES) + "; the service",
+           ", ".join(f"`{s}` runs as `{i}`" for s, i in SERVICE_IDENTITY.items()) + ", a service otherwise as its own name) with its",
+           "own password, and over `tls/` endpoints its own certificate (common name = identity). The router",
+           "(`micron router`) denies by default and allows exactly this, generated from the graph; a graph that",
+           "breaks the rig's rules (only the device writes its outputs and truth, only the controller the goal",
+           "and fire keys, only the orchestrator the permit, session state and plan, only `web` and `cli`",
+           "`session/cmd`, only `scoring` and the recorder read `sim/truth/**`, monitors write nothing but",
+           "their own status) is refused when the router starts. `replay` has no identity: a secured router",
+           "refuses it. Every identity also learns where subscribers and queryables are.", "",
+           "| identity | may | keys |", "|---|---|---|"]
+    for ident, what, keys in acl.table():
+        out.append(f"| `{ident}` | {what} | " + ", ".join(f"`{k}`" for k in keys) + " |")
+    return out + [""]
+
+
 def render() -> str:
     out = [
         "# Protocol reference",
@@ -129,8 +150,9 @@ def render() -> str:
         out.append(f"| `{s.rel}` | {msg} | {writers} | {readers} | {s.rate} | {s.doc} |")
     out += ["", "`*` stands for a service name: " + ", ".join(f"`{n}`" for n in graph.service_names()) + ".",
             "Publishers and subscribers come from the graph (configs/services.yaml); `cli`, `replay` and",
-            "`monitor` are its clients (the `micron` verbs and the read-only monitors), not services.", "",
-            "## Messages", ""]
+            "`monitor` are its clients (the `micron` verbs and the read-only monitors), not services.", ""]
+    out += _permissions()
+    out += ["## Messages", ""]
     for cls in m.ALL_MESSAGES:
         out += [f"### {cls.__name__}", "", f"`schema: {cls.SCHEMA}`, `schema_version: {cls.VERSION}`. "
                 + (cls.__doc__ or "").strip(), "", "| field | type | unit | meaning |", "|---|---|---|---|"]

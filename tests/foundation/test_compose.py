@@ -36,11 +36,18 @@ def test_compose_validates_and_matches_launcher():
     for s in services:
         c = compose_services[s.name]
         assert tuple(c["command"]) == s.command, f"{s.name}: compose runs {c['command']}, launcher {s.command}"
-        assert c["environment"]["MICRON_ZENOH_CONNECT"] == "tcp/router:7447"
+        assert c["environment"]["MICRON_ZENOH_CONNECT"] == "tls/router:7447"   # mutual TLS in compose
+        assert c["environment"]["MICRON_CREDENTIALS"] == "/run/secrets"
+        ident = "device" if s.name == "hardware_sim" else s.name
+        assert {x["source"] for x in c["secrets"]} >= {f"{ident}_cert", f"{ident}_key", f"{ident}_password"}
+        assert all(x["source"].startswith(ident + "_") for x in c["secrets"]), "only its own identity's secrets"
         assert c["build"]["context"] == str(ROOT)
     router = conf["services"]["router"]
-    assert router["image"].startswith("eclipse/zenoh")
-    assert any("7447" in str(p) for p in router["ports"])
+    assert router["command"][:2] == ["micron", "router"] and router["command"][-1].startswith("tls/")
+    # published on the host's loopback only (MICRON_ROUTER_BIND opens it; the router is mTLS either way)
+    assert [p for p in router["ports"] if "7447" in str(p)], router["ports"]
+    assert all(str(p.get("host_ip", "127.0.0.1") if isinstance(p, dict) else p).startswith("127.0.0.1")
+               for p in router["ports"]), router["ports"]
 
 
 def test_client_config_is_client_mode_without_scouting():

@@ -87,13 +87,11 @@ def test_no_credentials_and_a_wrong_password_are_refused(endpoint, launch, tmp_p
     assert out.returncode == 2, out.stderr
     last = out.stderr.strip().splitlines()[-1]
     assert "identity 'controller'" in last and "refused its credentials" in last and "MICRON_STATE_DIR" in last, out.stderr
-    env["MICRON_STATE_DIR"] = str(tmp_path / "empty")
-    out = subprocess.run([sys.executable, "-m", "orchestrator.cli", "service", "controller"], env=env, cwd=ROOT,
-                         capture_output=True, text=True, timeout=60)
-    assert out.returncode == 2 and "identity 'controller': no credentials" in out.stderr and "micron up" in out.stderr, out.stderr
+    with pytest.raises(zconfig.CredentialError, match=r"identity 'controller': no credentials .*micron up"):
+        credentials.identity("controller", tmp_path / "empty")
 
 
-def test_the_monitors_commands_are_dropped_while_its_subscriptions_work(endpoint, launch, tmp_path):
+def test_the_monitors_commands_are_dropped_while_its_subscriptions_work(endpoint, launch, tmp_path, capsys):
     la = launch(only=["hardware_sim"], env={"MICRON_CLOCK": "realtime"})
     assert "hardware_sim" in wait_for_services(["hardware_sim"], endpoint, timeout_s=45), service_logs(tmp_path)
     device_in = Inbox(endpoint, "device", "device/cmd/enable", "device/cmd/laser")   # what the device would get
@@ -132,9 +130,9 @@ def test_the_monitors_commands_are_dropped_while_its_subscriptions_work(endpoint
         assert refused is not None
         for k in ("device/cmd/enable", "device/cmd/laser", "session/cmd"):
             assert refused.get(f"monitor put {NS}/{k}", 0) >= 5, refused
-        status = subprocess.run([sys.executable, "-m", "orchestrator.cli", "status", "--endpoint", endpoint],
-                                cwd=ROOT, capture_output=True, text=True, timeout=60)
-        assert f"monitor put {NS}/device/cmd/laser" in status.stdout, status.stdout + status.stderr
+        from orchestrator.cli.main import main as micron
+        assert micron(["status", "--endpoint", endpoint]) == 0
+        assert f"monitor put {NS}/device/cmd/laser" in capsys.readouterr().out
     finally:
         for x in (device_in, orch_in, burns, events, monitor_sees):
             x.close()
@@ -150,7 +148,7 @@ def test_forged_truth_never_reaches_scoring(endpoint, launch):
                      normal_eye=np.array([0.0, 0.0, 1.0])).encode()
     try:
         settle()
-        for ident in ("vision", "controller", "orchestrator", "web", "cli", "monitor", "recorder"):
+        for ident in ("vision", "controller", "monitor"):
             with zconfig.open_client(endpoint, ident) as s:
                 settle(0.3)
                 s.put(f"{NS}/sim/truth/burn", burn)

@@ -1,0 +1,66 @@
+"""The permissions come from the graph alone, deny by default, and hold the rig's rules."""
+from __future__ import annotations
+
+import dataclasses
+import stat
+
+import pytest
+
+from protocol import graph as G
+from services.security import acl, credentials
+
+
+def test_access_control_is_default_deny_and_per_identity():
+    a = acl.access_control("micron/rig0", tls=True)
+    assert a["enabled"] and a["default_permission"] == "deny"
+    assert {s["id"] for s in a["subjects"]} == set(credentials.IDENTITIES)
+    assert all(s["cert_common_names"] == s["usernames"] == [s["id"]] for s in a["subjects"])
+    rules = {r["id"]: r for r in a["rules"]}
+    puts = {p["id"]: [k for rid in p["rules"] if rules[rid]["messages"] == ["put"] and rules[rid]["flows"] == ["ingress"]
+                      for k in rules[rid]["key_exprs"]] for p in a["policies"]}
+    assert "micron/rig0/device/cmd/laser" in puts["controller"]
+    for ident in ("monitor", "foxglove", "recorder", "web", "cli", "vision", "orchestrator"):
+        assert "micron/rig0/device/cmd/laser" not in puts[ident]
+    assert puts["monitor"] == [] and sorted(puts["recorder"]) == ["micron/rig0/recorder/heartbeat",
+                                                                   "micron/rig0/recorder/status"]
+
+
+@pytest.mark.parametrize("who,kind,key,words", [
+    ("web", "publishes", "device/cmd/laser", "web publishes device/cmd/laser"),
+    ("vision", "publishes", "sim/truth/burn", "vision publishes sim/truth/**"),
+    ("controller", "subscribes", "sim/truth/**", "controller subscribes to sim/truth/**"),
+    ("monitor", "publishes", "session/cmd", "monitor publishes session/cmd"),
+    ("orchestrator", "publishes", "device/cmd/laser", "orchestrator publishes device/cmd/laser"),
+])
+def test_a_graph_that_breaks_the_rules_is_refused(who, kind, key, words):
+    g = G.load_graph()
+
+    def widen(d):
+        return dataclasses.replace(d, **{kind: getattr(d, kind) + (key,)}) if acl.identity_of(d.name) == who else d
+
+    bad = G.Graph(g.router_command, tuple(map(widen, g.services)), tuple(map(widen, g.clients)))
+    with pytest.raises(acl.PolicyError, match=words.replace("*", r"\*")):
+        acl.access_control("micron/rig0", tls=False, graph=bad)
+
+
+def test_credentials_are_owner_only_and_made_once(tmp_path):
+    folder = credentials.ensure(tmp_path / "state")
+    assert credentials.ensure(tmp_path / "state") == folder
+    first = credentials.identity("device", folder).password()
+    for p in [folder, *folder.rglob("*")]:
+        assert stat.S_IMODE(p.stat().st_mode) & 0o077 == 0, p
+    assert credentials.identity("device", folder).password() == first
+    assert credentials.identity("vision", folder).password() != first
+    # each identity's folder has its own key and nothing of another's
+    assert sorted(p.name for p in (folder / "identities" / "monitor").iterdir()) == \
+        ["ca.pem", "cert.pem", "key.pem", "password"]
+    with pytest.raises(credentials.CredentialError, match="identity 'nobody'"):
+        credentials.identity("nobody", folder)
+
+
+def test_nothing_secret_is_committed():
+    import subprocess
+    from tests.conftest import ROOT
+    files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
+    assert not [f for f in files if f.startswith(".micron/") or f.endswith(("key.pem", "usrpwd.txt"))]
+    assert ".micron/" in (ROOT / ".gitignore").read_text()
