@@ -11,6 +11,8 @@ when they come. Everything it reads is described in docs/protocol.md.
     python examples/monitor.py --connect tcp/10.0.0.5:7447 --namespace micron/rig1
 """
 import argparse
+import json
+import os
 import queue
 import struct
 import sys
@@ -33,6 +35,11 @@ def main():
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--connect", default="tcp/127.0.0.1:7447", help="the router's endpoint")
     p.add_argument("--namespace", default="micron/rig0")
+    # a secured router (the default) wants an identity: the read-only `monitor` one fits a viewer
+    p.add_argument("--user", default="monitor", help="username (an identity); '' for an unsecured router")
+    state = os.environ.get("MICRON_STATE_DIR") or os.path.join(os.path.dirname(os.path.abspath(__file__)), "..", ".micron")
+    p.add_argument("--password-file", default=os.path.join(state, "identities", "monitor", "password"),
+                   help="that identity's password (made by `micron up` in its state folder)")
     p.add_argument("--until-done", action="store_true", help="exit once a session has run and ended")
     p.add_argument("--timeout", type=float, default=0.0, help="give up after this many seconds (0: never)")
     args = p.parse_args()
@@ -41,6 +48,10 @@ def main():
     conf.insert_json5("mode", '"client"')
     conf.insert_json5("connect/endpoints", '["%s"]' % args.connect)
     conf.insert_json5("scouting/multicast/enabled", "false")
+    if args.user:
+        with open(args.password_file) as f:
+            password = f.read().strip()
+        conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": args.user, "password": password}))
 
     # zenoh calls back on its own threads: hand every sample to the main thread, in order
     inbox = queue.Queue()

@@ -42,7 +42,8 @@ ONLY_WRITERS = (
     ("device/asap/**", {"device"}), ("device/camera/**", {"device"}), ("device/laser/**", {"device"}),
     ("device/status", {"device"}), ("sim/truth/**", {"device"}),
     ("device/cmd/goal", {"controller"}), ("device/cmd/laser", {"controller"}),
-    ("device/cmd/enable", {"controller", "orchestrator"}),   # the two arming voices
+    ("device/cmd/enable", {"controller", "orchestrator"}),   # both arming voices share it until they split:
+    ("device/cmd/arm", {"controller"}), ("device/cmd/permit", {"orchestrator"}), ("device/cmd/plan", {"orchestrator"}),
     ("session/state", {"orchestrator"}), ("session/plan", {"orchestrator"}), ("controller/cmd", {"orchestrator"}),
     ("sim/cmd/reset", {"orchestrator"}),
     ("session/cmd", {"web", "cli"}),

@@ -16,7 +16,7 @@ from collections import Counter
 LOG_DIRECTIVE = "warn,zenoh::net::routing::interceptor::access_control=trace"
 _ANSI = re.compile(rb"\x1b\[[0-9;]*m")
 _SUBJECT = re.compile(rb"access_control: ([0-9a-f]+) on (\S+) is")
-_REFUSED = re.compile(rb"([0-9a-f]+) is unauthorized to (Put|Delete|Query|Reply) \(ingress\) on (\S+)")
+_DECISION = re.compile(rb"([0-9a-f]{8,32})(?: on \S+)? is (un)?authorized to (.+?) \((ingress|egress)\) on (\S+)")
 _NAME = re.compile(rb"(?:Username|CertCommonName)\(([^)]*)\)")
 
 
@@ -37,17 +37,24 @@ class RefusalTap:
         if m and m.group(1) not in self.who:
             names = _NAME.findall(m.group(2))
             self.who[m.group(1)] = names[0].decode(errors="replace") if names else "unauthenticated"
-        r = _REFUSED.search(line)
-        prev, self._prev = self._prev, (r.group(1), r.group(2), r.group(3)) if r else None
-        if r and r.group(2) in (b"Put", b"Delete"):
-            # When a key is first declared, zenoh decides every kind at once (Query, Reply, Put, Delete, ...
-            # in that order) without a message: a Put after a Reply, a Delete after a Put on one key is that.
-            burst = prev is not None and prev[0] == r.group(1) and prev[2] == r.group(3) and \
-                prev[1] == (b"Reply" if r.group(2) == b"Put" else b"Put")
-            if b"Using cached result" in line or not burst:
-                who = self.who.get(r.group(1), r.group(1).decode()[:8])
+        d = _DECISION.search(line)
+        if d is None:
+            return True
+        zid, refused, kind, flow, key = d.groups()
+        cached = b"Using cached result" in line
+        prev = self._prev
+        if not cached:
+            self._prev = (zid, kind, key)
+        if refused and flow == b"ingress" and kind in (b"Put", b"Delete"):
+            # When a key is first declared, zenoh decides every kind at once (Query, Reply, Put, Delete,
+            # ... in that order) without a message: a Put after a Reply, a Delete after a Put on the same
+            # key is that, not a message.
+            burst = not cached and prev is not None and prev[0] == zid and prev[2] == key and \
+                prev[1] == (b"Reply" if kind == b"Put" else b"Put")
+            if not burst:
+                who = self.who.get(zid, zid.decode()[:8])
                 with self.lock:
-                    self.refused[f"{who} {r.group(2).decode().lower()} {r.group(3).decode(errors='replace')}"] += 1
+                    self.refused[f"{who} {kind.decode().lower()} {key.decode(errors='replace')}"] += 1
         return True
 
     def snapshot(self) -> dict[str, int]:

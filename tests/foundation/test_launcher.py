@@ -1,6 +1,7 @@
 """`micron up` as real processes with a real router: heartbeats, rejection counting, clean stop."""
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -39,6 +40,17 @@ def _alive(pid: int) -> bool:
         return f.read().split()[2] != "Z"
 
 
+def _plain(endpoint: str, identity: str) -> zenoh.Config:
+    """A plain zenoh-python client, nothing of the project's but an identity's password (`micron up` made it)."""
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    password = (ROOT / ".micron" / "identities" / identity / "password").read_text().strip()
+    conf.insert_json5("transport/auth/usrpwd", json.dumps({"user": identity, "password": password}))
+    return conf
+
+
 def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
     _, services = svc.load()
     names = {s.name for s in services}
@@ -49,10 +61,7 @@ def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
                           stdout=open(tmp_path / "up.log", "wb"), stderr=subprocess.STDOUT)
     try:
         beats: dict[str, dict] = {}
-        conf = zenoh.Config()  # a plain zenoh-python client, nothing of the project's
-        conf.insert_json5("mode", '"client"')
-        conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
-        conf.insert_json5("scouting/multicast/enabled", "false")
+        conf = _plain(endpoint, "orchestrator")   # the one identity that may write controller/cmd
         deadline = time.monotonic() + 45
         opened = None
         while opened is None and time.monotonic() < deadline:
@@ -75,7 +84,8 @@ def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
             for payload in (b"\xc1garbage", msgpack.packb({"schema": "micron.AsapPose", "schema_version": 1})):
                 s.put("micron/rig0/controller/cmd", payload)
             statuses: dict[str, dict] = {}
-            s.declare_subscriber("micron/rig0/controller/status",
+            viewer = zenoh.open(_plain(endpoint, "foxglove"))   # one that reads */status
+            viewer.declare_subscriber("micron/rig0/controller/status",
                                  lambda x: statuses.__setitem__("c", msgpack.unpackb(x.payload.to_bytes())))
             deadline2 = time.monotonic() + 10
             while time.monotonic() < deadline2 and statuses.get("c", {}).get("rejected_by_key", {}).get(
@@ -86,6 +96,7 @@ def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
             before = beats["controller"]["uptime_s"]
             time.sleep(1.5)
             assert beats["controller"]["uptime_s"] > before, "the controller stopped heartbeating"
+            viewer.close()
         pids = _children(up.pid)
         assert len(pids) >= len(names) + 1
     finally:

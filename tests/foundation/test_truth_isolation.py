@@ -20,7 +20,8 @@ def test_no_service_code_names_truth_outside_the_allowed():
     for path in list((ROOT / "services").rglob("*.py")) + list((ROOT / "orchestrator").rglob("*.py")):
         rel = path.relative_to(ROOT).as_posix()
         # orchestrator/simbench/ is the simulator's bench floor (benches, truth checks), never a service
-        if rel.startswith(("services/scoring/", "services/recorder/", "orchestrator/simbench/")):
+        if rel.startswith(("services/scoring/", "services/recorder/", "orchestrator/simbench/",
+                           "services/security/")):   # security: where the rule that forbids it is
             continue
         text = path.read_text()
         if re.search(r"sim/truth|allow_truth\s*=\s*True", text):

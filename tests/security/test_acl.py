@@ -64,3 +64,27 @@ def test_nothing_secret_is_committed():
     files = subprocess.run(["git", "ls-files"], cwd=ROOT, capture_output=True, text=True).stdout.split()
     assert not [f for f in files if f.startswith(".micron/") or f.endswith(("key.pem", "usrpwd.txt"))]
     assert ".micron/" in (ROOT / ".gitignore").read_text()
+
+
+def test_the_refusal_count_reads_zenohs_decisions_and_skips_the_declaration_burst():
+    from services.security.router_log import RefusalTap
+    t = RefusalTap()
+    pre = "2026-12-16T14:36:11Z TRACE rx-0 zenoh::net::routing::interceptor::access_control: "
+    z = "5afb2a3ebe390dbe09ff8beea7605cc5"
+    subj = f"{z} on Interface(lo)+Username(monitor)+Transport(Tcp)+{z}"
+    lines = [  # a declaration: every kind decided at once, no message
+        f"{subj} is unauthorized to Query (ingress) on micron/rig0/device/cmd/laser",
+        f"{subj} is unauthorized to Reply (ingress) on micron/rig0/device/cmd/laser",
+        f"{subj} is unauthorized to Put (ingress) on micron/rig0/device/cmd/laser",
+        f"{subj} is unauthorized to Delete (ingress) on micron/rig0/device/cmd/laser",
+        # then two puts on that key, one on a key never declared, an authorised one and an egress refusal
+        f"Using cached result: {z} is unauthorized to Put (ingress) on micron/rig0/device/cmd/laser",
+        f"Using cached result: {z} is unauthorized to Put (ingress) on micron/rig0/device/cmd/laser",
+        f"{subj} is unauthorized to Put (ingress) on micron/rig0/session/cmd",
+        f"Using cached result: {z} is authorized to Put (ingress) on micron/rig0/monitor/status",
+        f"Using cached result: {z} is unauthorized to Put (egress) on micron/rig0/sim/truth/burn",
+    ]
+    for ln in lines:
+        assert t.feed_line((pre + ln).encode())
+    assert not t.feed_line(b"2026 WARN zenoh::net::runtime: something else")   # passed on
+    assert t.snapshot() == {"monitor put micron/rig0/device/cmd/laser": 2, "monitor put micron/rig0/session/cmd": 1}
