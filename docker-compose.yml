@@ -130,6 +130,15 @@ services:
       OMP_NUM_THREADS: "1"
       MICRON_FOXGLOVE_HOST: 0.0.0.0
     ports: ["127.0.0.1:8765:8765"]
+  ros2:
+    <<: *service
+    command: ["micron", "service", "ros2"]
+    secrets:
+      - {source: ros2_ca, target: ca.pem}
+      - {source: ros2_cert, target: cert.pem}
+      - {source: ros2_key, target: key.pem}
+      - {source: ros2_password, target: password}
+    profiles: ["ros2"]
 
 secrets:
   router_ca: {file: "${MICRON_STATE_DIR:-./.micron}/router/ca.pem"}
@@ -173,3 +182,7 @@ secrets:
   foxglove_cert: {file: "${MICRON_STATE_DIR:-./.micron}/identities/foxglove/cert.pem"}
   foxglove_key: {file: "${MICRON_STATE_DIR:-./.micron}/identities/foxglove/key.pem"}
   foxglove_password: {file: "${MICRON_STATE_DIR:-./.micron}/identities/foxglove/password"}
+  ros2_ca: {file: "${MICRON_STATE_DIR:-./.micron}/identities/ros2/ca.pem"}
+  ros2_cert: {file: "${MICRON_STATE_DIR:-./.micron}/identities/ros2/cert.pem"}
+  ros2_key: {file: "${MICRON_STATE_DIR:-./.micron}/identities/ros2/key.pem"}
+  ros2_password: {file: "${MICRON_STATE_DIR:-./.micron}/identities/ros2/password"}

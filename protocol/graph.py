@@ -37,6 +37,8 @@ class ServiceDecl:
     liveliness: tuple[str, ...] = ()
     watches: tuple[str, ...] = ()
     compose: dict = field(default_factory=dict, compare=False, hash=False)
+    optional: bool = False                 # started only when asked for by name
+    external: tuple[str, ...] = ()         # absolute key expressions it declares outside the namespace
 
     def main(self) -> Callable[[list[str]], int]:
         module, func = self.entry.split(":")
@@ -74,10 +76,10 @@ def _decl(raw: dict, service: bool) -> ServiceDecl:
     if not isinstance(raw, dict) or "name" not in raw:
         raise GraphError(f"{GRAPH_FILE.name}: every entry needs a name: {raw!r}")
     name = raw["name"]
-    unknown = set(raw) - {"name", "entry", "command", "doc", "compose", *KINDS}
+    unknown = set(raw) - {"name", "entry", "command", "doc", "compose", "optional", "external", *KINDS}
     if unknown:
         raise GraphError(f"{GRAPH_FILE.name}: {name}: unknown fields {sorted(unknown)}; allowed: name, entry, "
-                         f"command, doc, compose, {', '.join(KINDS)}")
+                         f"command, doc, compose, optional, external, {', '.join(KINDS)}")
     if service and not (raw.get("entry") and raw.get("command")):
         raise GraphError(f"{GRAPH_FILE.name}: service {name} needs an entry and a command")
     lists = {}
@@ -89,7 +91,8 @@ def _decl(raw: dict, service: bool) -> ServiceDecl:
     if service:
         lists["publishes"] += tuple(k.format(name=name) for k in IMPLICIT_PUBLISHES)
     return ServiceDecl(name=name, entry=raw.get("entry", ""), command=tuple(raw.get("command", ())),
-                       doc=raw.get("doc", ""), compose=dict(raw.get("compose") or {}), **lists)
+                       doc=raw.get("doc", ""), compose=dict(raw.get("compose") or {}),
+                       optional=bool(raw.get("optional", False)), external=tuple(raw.get("external") or ()), **lists)
 
 
 def parse(data: dict) -> Graph:

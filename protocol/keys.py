@@ -63,6 +63,8 @@ KEYS: tuple[KeySpec, ...] = (
             "start, pause, resume, abort"),
     KeySpec("session/state", m.SessionState, "on change + 2 Hz",
             "phase and progress"),
+    KeySpec("session/progress", m.SessionProgress, "2 Hz",
+            "the current activity: samples, spots or burns done of planned"),
     KeySpec("session/plan", m.Plan, "per plan",
             "targets and zones"),
     KeySpec("*/heartbeat", m.Heartbeat, "1 Hz", "liveness"),

@@ -260,10 +260,11 @@ class Zone(Message):
 
 @dataclass
 class ControllerProgram(Message):
-    """What the controller runs next: hold, a trajectory, treat a plan, or stop."""
+    """What the controller runs next: hold, a trajectory, treat a plan, or stop; or `pause` (hold the
+    running program where it is, fire nothing) and `resume` (go on with it)."""
     SCHEMA = "micron.ControllerProgram"
     program_id: int = F("int")
-    kind: str = F("str", choices=("hold", "trajectory", "treat", "stop"))
+    kind: str = F("str", choices=("hold", "trajectory", "treat", "stop", "pause", "resume"))
     waypoints: list = F("list", item=F("msg", msg=Waypoint).metadata["spec"])
     targets_mm: np.ndarray = A((None, 3), unit="mm")
     target_ids: np.ndarray = A((None,), dtype="int64")
@@ -355,6 +356,21 @@ class SessionState(Message):
     out_dir: str = F("str")
     detail: str = F("str")
 
+
+
+@dataclass
+class SessionProgress(Message):
+    """What the session is doing now and how far it is: the CLI's and the monitors' progress line."""
+    SCHEMA = "micron.SessionProgress"
+    stamp_ns: int = F("int", unit="ns", doc="device time of the latest progress")
+    out_dir: str = F("str", doc="the session this belongs to (as in SessionState)")
+    phase: str = F("str", choices=PHASES)
+    activity: str = F("str", doc="what is being done, in words: 'calibration scan', 'treatment', ...")
+    unit: str = F("str", doc="what done and total count: 'tip samples', 'beam spots', 'targets burnt'; '' none")
+    done: float = F("float")
+    total: float = F("float", doc="planned amount; 0 when not known")
+    error_um: float = F("float", unit="um", doc="mean error of the burns so far, -1 before the first")
+    note: str = F("str", doc="a short figure beside the count ('' none)")
 
 # ---------------------------------------------------------------- every service
 

@@ -59,7 +59,7 @@ def cmd_status(args: argparse.Namespace) -> int:
     except CredentialError as exc:
         print(f"status: {exc}")
         return 2
-    print_status(beats, [s.name for s in graph.services()])
+    print_status(beats, [s.name for s in graph.services() if not s.optional or s.name in beats])
     if beats:
         print_refusals(refused)
     return 0 if beats else 1

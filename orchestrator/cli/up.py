@@ -17,7 +17,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     from orchestrator.cli.launcher import Launcher
     from orchestrator.cli.watch import print_status, wait_for_services
 
-    launcher = Launcher(endpoint=args.endpoint, env=service_env(args), log_dir=args.log_dir)
+    launcher = Launcher(endpoint=args.endpoint, env=service_env(args), log_dir=args.log_dir,
+                        extra=["ros2"] if args.ros2 else [])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -68,4 +69,5 @@ def register(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--scenario", default=None)
     u.add_argument("--seed", type=int, default=None)
     u.add_argument("--log-dir", default=None, type=Path)
+    u.add_argument("--ros2", action="store_true", help="also the ros2 service: the rig as ROS 2 topics (rmw_zenoh)")
     u.set_defaults(func=cmd_up)

@@ -50,7 +50,30 @@ ONLY_WRITERS = (
 )
 # The recorder keeps truth in the session's file: scoring's offline checks (beam, tracker) read it there.
 ONLY_READERS = (("sim/truth/**", {"scoring", "recorder"}),)
-READ_ONLY = ("monitor", "foxglove", "recorder")   # write nothing but their own heartbeat and status
+READ_ONLY = ("monitor", "foxglove", "recorder", "ros2")   # write nothing in the namespace but their own status
+ALL_MESSAGES = ("put", "delete", "declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token",
+                "declare_liveliness_subscriber", "liveliness_query")
+# A viewer's side of keys outside the namespace (ROS 2's): it may listen, never write
+VIEW = (("declare_subscriber", "ingress"), ("declare_liveliness_subscriber", "ingress"), ("liveliness_query", "ingress"),
+        ("query", "ingress"), ("put", "egress"), ("liveliness_token", "egress"), ("reply", "egress"))
+
+
+def external_keys(keys: tuple[str, ...]) -> list[str]:
+    """A process's keys outside the namespace. ROS 2's are `<domain>/...` and `@ros2_lv/<domain>/...`: a
+    leading `*` (any domain) becomes this rig's ROS_DOMAIN_ID, so that it can never cover the namespace."""
+    import os
+    domain = os.environ.get("ROS_DOMAIN_ID", "0")
+    out = []
+    for k in keys:
+        parts = k.split("/")
+        if parts[0] in ("*", "**"):
+            parts[0] = domain
+            if len(parts) == 1:
+                parts.append("**")
+        elif parts[0] == "@ros2_lv" and (len(parts) == 1 or parts[1] in ("*", "**")):
+            parts = ["@ros2_lv", domain, "**"]
+        out.append("/".join(parts))
+    return out
 
 
 class PolicyError(ValueError):
@@ -116,6 +139,23 @@ def access_control(ns: str, tls: bool, graph: G.Graph | None = None) -> dict:
             rid = f"{g.identity}:{g.kind}:{message}:{flow}"
             rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": [message], "key_exprs": keys})
             policies.setdefault(g.identity, []).append(rid)
+    externals = []
+    for proc in (graph or G.load_graph()).services:
+        ident = identity_of(proc.name)
+        if proc.external and ident in IDENTITIES:
+            keys = external_keys(proc.external)
+            externals += keys
+            for flow in ("ingress", "egress"):
+                rid = f"{ident}:external:{flow}"
+                rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": list(ALL_MESSAGES),
+                              "key_exprs": keys})
+                policies.setdefault(ident, []).append(rid)
+    if externals:
+        for message, flow in VIEW:
+            rid = f"monitor:external:{message}:{flow}"
+            rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": [message],
+                          "key_exprs": sorted(set(externals))})
+            policies.setdefault("monitor", []).append(rid)
     for message, flow in EVERYONE:
         rid = f"everyone:{message}:{flow}"
         rules.append({"id": rid, "permission": "allow", "flows": [flow], "messages": [message],

@@ -26,9 +26,9 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 
 # Processes and who they are: a service runs as its own identity; `monitor` is the terminal and any
-# read-only viewer, `cli` the operator's commands (session, status).
+# read-only viewer (a ROS 2 tool too), `cli` the operator's commands (session, status).
 IDENTITIES = ("device", "vision", "tracker", "controller", "orchestrator", "recorder", "scoring",
-              "web", "foxglove", "monitor", "cli")
+              "web", "foxglove", "ros2", "monitor", "cli")
 SERVICE_IDENTITY = {"hardware_sim": "device"}     # a service whose name is not its identity's
 ROUTER_NAMES = ("localhost", "router", "127.0.0.1", "::1")   # what clients may call the router (compose: `router`)
 CERT_DAYS = 825

@@ -14,7 +14,8 @@ from tests.conftest import ROOT
 def compose_config() -> dict:
     exe = shutil.which("docker-compose")
     if exe is None:
-        pytest.fail("docker-compose is not installed (tests/setup_system.sh installs Debian's package)")
+        pytest.fail("docker-compose is not installed: `sudo apt-get install docker-compose` (Debian's package; "
+                    "`make test` as root installs it)", pytrace=False)
     out = subprocess.run([exe, "-f", str(ROOT / "docker-compose.yml"), "config"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -42,6 +43,8 @@ def test_compose_validates_and_matches_launcher():
         assert {x["source"] for x in c["secrets"]} >= {f"{ident}_cert", f"{ident}_key", f"{ident}_password"}
         assert all(x["source"].startswith(ident + "_") for x in c["secrets"]), "only its own identity's secrets"
         assert c["build"]["context"] == str(ROOT)
+        # an optional service starts only with its profile, as `micron up` starts it only when asked
+        assert (c.get("profiles") == [s.name]) == s.optional, f"{s.name}: profiles {c.get('profiles')}"
     router = conf["services"]["router"]
     assert router["command"][:2] == ["micron", "router"] and router["command"][-1].startswith("tls/")
     # published on the host's loopback only (MICRON_ROUTER_BIND opens it; the router is mTLS either way)

@@ -45,6 +45,8 @@ def test_code_declares_only_what_the_graph_lists(decl):
         # every declaration goes through the node skeleton, which checks the graph at run time too
         for raw in ("session.declare_subscriber", "session.declare_publisher", "session.declare_queryable",
                     "session.get(", "liveliness()"):
+            if decl.external:        # its keys outside the namespace are its own to declare
+                break
             assert raw not in text, f"{path.relative_to(ROOT)} declares with {raw} around services/node.py"
         for call, key, line in declared_literals(path):
             found += 1
