@@ -2,7 +2,7 @@
 unsecured against secured (usernames + access control on loopback TCP, the same over mutual TLS, and
 that with the router counting refusals).
 
-    python -m services.security.bench [--rounds 6] [--trips 1500]
+    python -m orchestrator.bench.security_bench [--rounds 6] [--trips 1500]
 
 The device's identity puts `device/asap/pose` (200 B); a second process, the controller's identity,
 answers each with `device/cmd/goal`; the device waits for the answer before the next put, as the
@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import socket
 import statistics
 import subprocess
 import sys
@@ -43,20 +44,36 @@ def respond(endpoint: str) -> int:
     os._exit(0)
 
 
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _wait_port(port: int, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        try:
+            with socket.create_connection(("127.0.0.1", port), timeout=0.2):
+                return True
+        except OSError:
+            time.sleep(0.05)
+    return False
+
+
 def run_mode(mode: str, trips: int) -> list[float]:
-    from orchestrator.cli.launcher import free_port, micron_argv, wait_port
     from services import zconfig
     proto, security, audit = MODES[mode]
-    port = free_port()
+    port = _free_port()
     endpoint = f"{proto}/127.0.0.1:{port}"
     env = _env(security, audit)
-    router = subprocess.Popen(micron_argv(("micron", "router", "--listen", endpoint)), env=env,
+    router = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "router", "--listen", endpoint], env=env,
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     responder = None
     try:
-        if not wait_port("127.0.0.1", port, 30):
+        if not _wait_port(port, 30):
             raise RuntimeError(f"{mode}: the router did not listen")
-        responder = subprocess.Popen([sys.executable, "-m", "services.security.bench", "--respond", endpoint],
+        responder = subprocess.Popen([sys.executable, "-m", "orchestrator.bench.security_bench", "--respond", endpoint],
                                      env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
         assert responder.stdout.readline().strip() == "ready"
         old = os.environ.get("MICRON_SECURITY")

@@ -5,7 +5,7 @@ every client and enforces the permissions generated from the graph (services/sec
 publishes `router/heartbeat` and `router/status`; with MICRON_ROUTER_AUDIT=1 (the default; `micron
 session` turns it off for its own accelerated set) the status counts what it refused, by identity and
 key, which `micron status` prints. Counting reads zenoh's per-message trace log, which costs the
-lockstep round trip about 2x (services/security/bench.py): enforcement itself costs nothing measurable.
+lockstep round trip more than the enforcement does (orchestrator/bench/security_bench.py).
 """
 from __future__ import annotations
 

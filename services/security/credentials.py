@@ -103,6 +103,7 @@ def ensure(state: Path | None = None, extra_names: tuple[str, ...] = ()) -> Path
     """Create every credential once (atomically: a half-made folder is never seen); return the folder."""
     state = state or state_dir()
     if (state / "router" / "usrpwd.txt").is_file():
+        _add_missing(state)
         return state
     state.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=".micron-new-", dir=state.parent))   # mkdtemp: mode 0700
@@ -124,6 +125,19 @@ def ensure(state: Path | None = None, extra_names: tuple[str, ...] = ()) -> Path
     return state
 
 
+def _add_missing(state: Path) -> None:
+    """An identity added to the rig after the folder was made gets its credentials from the same CA."""
+    missing = [n for n in IDENTITIES if not (state / "identities" / n / "password").is_file()]
+    if not missing:
+        return
+    import fcntl
+    with open(state / ".lock", "a") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)   # two processes starting at once add it once
+        missing = [n for n in IDENTITIES if not (state / "identities" / n / "password").is_file()]
+        if missing:
+            _create(state, ROUTER_NAMES, only=missing)
+
+
 def _write(path: Path, data: bytes | str) -> None:
     path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
     fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
@@ -131,7 +145,8 @@ def _write(path: Path, data: bytes | str) -> None:
         f.write(data.encode() if isinstance(data, str) else data)
 
 
-def _create(root: Path, router_names: tuple[str, ...]) -> None:
+def _create(root: Path, router_names: tuple[str, ...], only: list[str] | None = None) -> None:
+    """Everything, or (`only`) those identities' credentials signed by the folder's existing CA."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes, serialization
     from cryptography.hazmat.primitives.asymmetric import ec
@@ -144,18 +159,24 @@ def _create(root: Path, router_names: tuple[str, ...]) -> None:
         return k.private_bytes(serialization.Encoding.PEM, serialization.PrivateFormat.PKCS8,
                                serialization.NoEncryption())
 
-    ca_key = ec.generate_private_key(ec.SECP256R1())
     ca_name = x509.Name([x509.NameAttribute(NameOID.COMMON_NAME, "micron-laser local CA")])
-    ca = (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
+    if only is not None:
+        ca_key = serialization.load_pem_private_key((root / "ca" / "key.pem").read_bytes(), None)
+        ca_pem = (root / "ca" / "ca.pem").read_bytes()
+        ca_name = x509.load_pem_x509_certificate(ca_pem).subject
+    else:
+        ca_key = ec.generate_private_key(ec.SECP256R1())
+    ca = None if only is not None else (x509.CertificateBuilder().subject_name(ca_name).issuer_name(ca_name).public_key(ca_key.public_key())
           .serial_number(x509.random_serial_number()).not_valid_before(now).not_valid_after(until)
           .add_extension(x509.BasicConstraints(ca=True, path_length=0), critical=True)
           .add_extension(x509.KeyUsage(digital_signature=False, content_commitment=False, key_encipherment=False,
                                        data_encipherment=False, key_agreement=False, key_cert_sign=True,
                                        crl_sign=True, encipher_only=False, decipher_only=False), critical=True)
           .sign(ca_key, hashes.SHA256()))
-    ca_pem = ca.public_bytes(serialization.Encoding.PEM)
-    _write(root / "ca" / "ca.pem", ca_pem)
-    _write(root / "ca" / "key.pem", pem_key(ca_key))
+    if ca is not None:
+        ca_pem = ca.public_bytes(serialization.Encoding.PEM)
+        _write(root / "ca" / "ca.pem", ca_pem)
+        _write(root / "ca" / "key.pem", pem_key(ca_key))
 
     def issue(cn: str, names: tuple[str, ...], usage) -> tuple[bytes, bytes]:
         key = ec.generate_private_key(ec.SECP256R1())
@@ -175,7 +196,7 @@ def _create(root: Path, router_names: tuple[str, ...]) -> None:
         return cert.public_bytes(serialization.Encoding.PEM), pem_key(key)
 
     lines = []
-    for name in IDENTITIES:
+    for name in (only if only is not None else IDENTITIES):
         folder = root / "identities" / name
         cert, key = issue(name, (name,), [ExtendedKeyUsageOID.CLIENT_AUTH])
         password = secrets.token_urlsafe(24)
@@ -184,6 +205,10 @@ def _create(root: Path, router_names: tuple[str, ...]) -> None:
         _write(folder / "key.pem", key)
         _write(folder / "password", password + "\n")
         lines.append(f"{name}:{password}")
+    if only is not None:   # the router reads its dictionary when it starts: a running one needs a restart
+        with open(root / "router" / "usrpwd.txt", "a") as f:
+            f.write("\n".join(lines) + "\n")
+        return
     _write(root / "identities" / "web" / "token", secrets.token_urlsafe(32) + "\n")
     cert, key = issue("router", router_names, [ExtendedKeyUsageOID.SERVER_AUTH])
     _write(root / "router" / "ca.pem", ca_pem)

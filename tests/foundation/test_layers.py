@@ -10,6 +10,7 @@ from tests.conftest import ROOT
 # Lowest first. A unit may import its own modules and those of lower floors, nothing beside or above.
 FLOORS: tuple[tuple[str, ...], ...] = (
     ("protocol",),
+    ("services.security",),     # identities, credentials, the permissions from the graph
     ("services.geometry", "services.zconfig"),
     ("services.node",),
     # what other services read with: MCAP reading; then the monitors' model

@@ -88,3 +88,21 @@ def test_the_refusal_count_reads_zenohs_decisions_and_skips_the_declaration_burs
         assert t.feed_line((pre + ln).encode())
     assert not t.feed_line(b"2026 WARN zenoh::net::runtime: something else")   # passed on
     assert t.snapshot() == {"monitor put micron/rig0/device/cmd/laser": 2, "monitor put micron/rig0/session/cmd": 1}
+
+
+def test_an_identity_added_later_gets_credentials_from_the_same_ca(tmp_path):
+    import shutil
+    folder = credentials.ensure(tmp_path / "state")
+    shutil.rmtree(folder / "identities" / "ros2")
+    lines = [ln for ln in (folder / "router" / "usrpwd.txt").read_text().splitlines() if not ln.startswith("ros2:")]
+    (folder / "router" / "usrpwd.txt").write_text("\n".join(lines) + "\n")
+    device_pw = credentials.identity("device", folder).password()
+    credentials.ensure(folder)
+    ros2 = credentials.identity("ros2", folder)
+    assert f"ros2:{ros2.password()}" in (folder / "router" / "usrpwd.txt").read_text()
+    assert credentials.identity("device", folder).password() == device_pw
+    from cryptography import x509
+    ca = x509.load_pem_x509_certificate((folder / "ca" / "ca.pem").read_bytes())
+    cert = x509.load_pem_x509_certificate(ros2.cert.read_bytes())
+    assert cert.issuer == ca.subject
+    cert.verify_directly_issued_by(ca)

@@ -130,7 +130,7 @@ def test_the_monitors_commands_are_dropped_while_its_subscriptions_work(endpoint
         assert refused is not None
         for k in ("device/cmd/enable", "device/cmd/laser", "session/cmd"):
             assert refused.get(f"monitor put {NS}/{k}", 0) >= 5, refused
-        from orchestrator.cli.main import main as micron
+        from orchestrator.cli.app import main as micron
         assert micron(["status", "--endpoint", endpoint]) == 0
         assert f"monitor put {NS}/device/cmd/laser" in capsys.readouterr().out
     finally:
