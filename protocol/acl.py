@@ -1,6 +1,6 @@
 """The router's `access_control`, generated from the graph (configs/services.yaml): nothing else lists keys.
 
-Each process of the graph runs as one identity (credentials.py); what it may do on the router is
+Each process of the graph runs as one identity (protocol/identities.py; credentials in services/security/); what it may do on the router is
 exactly what its graph entry declares, translated to Zenoh's message kinds and flows:
 
     publishes K    put in                      subscribes K   declare_subscriber in, put out
@@ -23,7 +23,7 @@ from dataclasses import dataclass
 
 from protocol import graph as G
 from protocol.graph import includes, intersects
-from services.security.credentials import IDENTITIES, identity_of
+from protocol.identities import IDENTITIES, identity_of
 
 # (message, flow) per graph kind
 GRANTS = {

@@ -76,7 +76,7 @@ def _secrets(prefix: str, files: tuple[str, ...]) -> list[str]:
 
 
 def render(g: graph.Graph | None = None) -> str:
-    from services.security.credentials import identity_of
+    from protocol.identities import identity_of
     g = g or graph.load_graph()
     out = HEADER.format(env="\n".join(_env_lines("    ", {})),
                         router_secrets="\n".join(_secrets("router", ROUTER_FILES))).splitlines()

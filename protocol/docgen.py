@@ -44,9 +44,9 @@ def _type(spec: Spec) -> str:
 
 
 def _permissions() -> list[str]:
-    """The router's access control, as generated from the graph (services/security/acl.py)."""
-    from services.security import acl
-    from services.security.credentials import IDENTITIES, SERVICE_IDENTITY
+    """The router's access control, as generated from the graph (protocol/acl.py)."""
+    from protocol import acl
+    from protocol.identities import IDENTITIES, SERVICE_IDENTITY
 
     out = ["## Who may do what (the router's access control)", "",
            "Every process connects as one identity (" + ", ".join(f"`{i}`" for i in IDENTITIES) + "; the service",

@@ -91,7 +91,7 @@ def router_config(listen: str | None = None, ns: str | None = None) -> zenoh.Con
     if not secured():
         return conf
     from protocol import keys as K
-    from services.security import acl
+    from protocol import acl
 
     flat = os.environ.get("MICRON_CREDENTIALS")   # a container's secrets: the router's files only
     folder = Path(flat) if flat else C.router_folder(C.ensure())

@@ -1,7 +1,7 @@
 """`micron router`: a Zenoh router inside zenoh-python (no zenohd binary needed locally).
 
 Secured (the default, MICRON_SECURITY), it creates the credentials on first start, authenticates
-every client and enforces the permissions generated from the graph (services/security/acl.py). It
+every client and enforces the permissions generated from the graph (protocol/acl.py). It
 publishes `router/heartbeat` and `router/status`; with MICRON_ROUTER_AUDIT=1 (the default; `micron
 session` turns it off for its own accelerated set) the status counts what it refused, by identity and
 key, which `micron status` prints. Counting reads zenoh's per-message trace log, which costs the

@@ -23,23 +23,16 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from protocol.identities import IDENTITIES, SERVICE_IDENTITY, identity_of  # noqa: F401  (re-exported)
+
 ROOT = Path(__file__).resolve().parents[2]
 
-# Processes and who they are: a service runs as its own identity; `monitor` is the terminal and any
-# read-only viewer (a ROS 2 tool too), `cli` the operator's commands (session, status).
-IDENTITIES = ("device", "vision", "tracker", "controller", "orchestrator", "recorder", "scoring",
-              "web", "foxglove", "ros2", "monitor", "cli")
-SERVICE_IDENTITY = {"hardware_sim": "device"}     # a service whose name is not its identity's
 ROUTER_NAMES = ("localhost", "router", "127.0.0.1", "::1")   # what clients may call the router (compose: `router`)
 CERT_DAYS = 825
 
 
 class CredentialError(RuntimeError):
     """Missing or unreadable credentials; the message names the identity and the fix."""
-
-
-def identity_of(service: str) -> str:
-    return SERVICE_IDENTITY.get(service, service)
 
 
 def state_dir() -> Path:

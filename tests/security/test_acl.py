@@ -7,7 +7,8 @@ import stat
 import pytest
 
 from protocol import graph as G
-from services.security import acl, credentials
+from protocol import acl
+from services.security import credentials
 
 
 def test_access_control_is_default_deny_and_per_identity():
