@@ -19,3 +19,8 @@ scenarios:                    # how each simulator scenario is treated
   handheld: {mode: automated, tracking: false}
   manual: {mode: manual, tracking: false}
   phantom: {mode: automated, tracking: true}
+device_check:                 # the device's own aim check of each shot (DevicePlan.tolerance_um)
+  margin_um: 100.0            # added to the threshold: the device's beam is geometry alone (ASAP pose and the
+                              # calibrated offset), without vision's correction the controller fires on (assumption)
+  manual_um: 500.0            # manual trials fire where the operator aims: about 2x the paper's worst manual
+                              # error (265 um, Table I) (assumption)

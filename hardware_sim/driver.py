@@ -54,24 +54,28 @@ class SimDriver(Driver):
     def write(self, commands: Commands) -> Result:
         self.require_active()
         w = self.world
-        if commands.enable is not None:
-            self.enabled, self.laser_armed = commands.enable.enabled, commands.enable.laser_armed
-            w.set_enabled(self.enabled)
+        if commands.laser_armed is not None:
+            # first: disarming wins over anything else this tick
+            self.laser_armed = commands.laser_armed
             w.set_laser_armed(self.laser_armed)
+        if commands.enable is not None:
+            self.enabled = commands.enable.enabled
+            w.set_enabled(self.enabled)
         if commands.goal is not None:
             g = commands.goal
             w.set_goal(g.tip_mm, g.rcm_mm, g.offset_mm)
         if commands.operator is not None and w.operator is not None:
             w.set_operator_targets(commands.operator.targets_mm)
         self._refused: list[m.LaserEvent] = []
-        for fire in commands.fire:
+        for fire, check_um in commands.fire:
             bid = w.request_fire()
             if bid is None:
                 reason = "laser_not_armed" if not w.laser_armed else "pulse_in_progress"
-                self._refused.append(m.LaserEvent(stamp_ns=w.stamp_ns, target_id=fire.target_id, fired=False,
-                                                  burn_id=-1, pulse_ns=0, refusals=[reason]))
+                self._refused.append(m.LaserEvent(stamp_ns=w.stamp_ns, shot_id=fire.shot_id, target_id=fire.target_id,
+                                                  fired=False, burn_id=-1, pulse_ns=0, refusals=[reason],
+                                                  check_error_um=check_um))
             else:
-                self.burn_targets[bid] = fire.target_id
+                self.burn_targets[bid] = (fire.shot_id, fire.target_id, check_um)
         return Result.OK
 
     # ------------------------------------------------------------ one tick
@@ -101,14 +105,16 @@ class SimDriver(Driver):
             r.frames.append(frame)
             r.truth.append(("state", self._truth_state()))
         for ev in out.laser_events:
-            r.laser_events.append(m.LaserEvent(stamp_ns=ev.stamp_ns, target_id=self.burn_targets.get(ev.burn_id, -1),
-                                               fired=True, burn_id=ev.burn_id, pulse_ns=ev.pulse_ns, refusals=[]))
+            shot, target, check_um = self.burn_targets.get(ev.burn_id, (-1, -1, -1.0))
+            r.laser_events.append(m.LaserEvent(stamp_ns=ev.stamp_ns, shot_id=shot, target_id=target, fired=True,
+                                               burn_id=ev.burn_id, pulse_ns=ev.pulse_ns, refusals=[],
+                                               check_error_um=check_um))
         burns = w.laser.burns
         while self.burns_sent < len(burns):
             b = burns[self.burns_sent]
             self.burns_sent += 1
             r.truth.append(("burn", m.SimBurn(stamp_ns=b.stamp_ns, burn_id=b.burn_id,
-                                              target_id=self.burn_targets.get(b.burn_id, -1),
+                                              target_id=self.burn_targets.get(b.burn_id, (-1, -1))[1],
                                               center_mm=b.center_mm, center_eye_mm=b.center_eye_mm,
                                               normal_eye=b.normal_eye)))
         return r

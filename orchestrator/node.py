@@ -26,6 +26,7 @@ from services.node import Node, serve
 
 log = logging.getLogger("micron.orchestrator")
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
+PERMIT_RENEW_S = 0.1
 
 
 class Aborted(Exception):
@@ -72,11 +73,15 @@ class Orchestrator:
         node.subscribe("device/asap/pose", self.on_pose)
         node.subscribe("device/laser/event", self.laser.append)
         node.subscribe("scoring/result", lambda s: setattr(self, "score", s))
+        self.grant: int | None = None          # the permit this session holds (None: denied)
+        self.grant_wall = 0.0
+        self.grant_stamp = 0
         self.heartbeats: dict[str, float] = {}
         node.subscribe("*/heartbeat", lambda hb: self.heartbeats.__setitem__(hb.service, time.monotonic()))
 
     def on_pose(self, pose: m.AsapPose) -> None:
         self.pose = pose
+        self.renew_permit()
         # poses flow at 1 kHz, so the idle callback may never run: the state goes out from here too
         if time.monotonic() - self.last_state_wall > 0.5:
             self.publish_state()
@@ -110,15 +115,31 @@ class Orchestrator:
                 self.permit_laser("resume")
 
     def permit_laser(self, why: str) -> None:
-        """The session's permission to arm: the device arms only with it and the controller's request."""
-        self.node.publish("device/cmd/enable", m.DeviceEnable(stamp_ns=self.pose.stamp_ns if self.pose else 0,
-                                                             enabled=True, laser_armed=True,
-                                                             source=f"orchestrator: {why}"))
+        """A new grant of the session's permit (with the operator's enable): the device arms only with it
+        and the controller's request, and only while it is renewed (renew_permit)."""
+        self.grant = time.time_ns() & ((1 << 62) - 1)   # never one a device saw before, even after a restart
+        self._send_permit(True, why)
+
+    def renew_permit(self) -> None:
+        """Every 100 ms of wall or of device time, whichever comes first: the device's lease is 500 ms."""
+        if self.grant is None:
+            return
+        stamp = self.pose.stamp_ns if self.pose else 0
+        if time.monotonic() - self.grant_wall >= PERMIT_RENEW_S or stamp - self.grant_stamp >= PERMIT_RENEW_S * 1e9:
+            self._send_permit(True, "renew")
 
     def disable_laser(self, why: str) -> None:
-        stamp = self.pose.stamp_ns if self.pose else 0
-        self.node.publish("device/cmd/enable", m.DeviceEnable(stamp_ns=stamp, enabled=False, laser_armed=False,
-                                                             source=f"orchestrator: {why}"))
+        """Withdraw the permit: the device disarms at once and the grant is dead for good."""
+        if self.grant is None:
+            self.grant = 0
+        self._send_permit(False, why)
+        self.grant = None
+
+    def _send_permit(self, permitted: bool, why: str) -> None:
+        self.grant_wall, self.grant_stamp = time.monotonic(), self.pose.stamp_ns if self.pose else 0
+        self.node.publish("device/cmd/permit", m.SessionPermit(
+            stamp_ns=self.grant_stamp, grant_id=self.grant, permitted=permitted,
+            operator_enable=permitted, reason=why[:200]))
 
     # ------------------------------------------------------------ waiting
     def wait(self, until, what: str, timeout_s: float = 600.0) -> None:
@@ -132,6 +153,7 @@ class Orchestrator:
             item = self.node.next_event(0.05)
             if item is not None:
                 self.node.dispatch(item)
+            self.renew_permit()
             if time.monotonic() - self.last_state_wall > 0.5:
                 self.publish_state()
 
@@ -181,6 +203,8 @@ class Orchestrator:
                 self.phases.handle("abort", str(exc))
             report["aborted"] = str(exc)
             code = "aborted"
+        if self.grant is not None:
+            self.disable_laser(f"session {code}")
         report["status"] = code
         report.setdefault("summary", {})
         (out / "session.json").write_text(json.dumps(report, indent=2, default=float))
@@ -315,6 +339,14 @@ class Orchestrator:
     def treat(self, cmd: m.SessionCommand, plan: m.Plan) -> dict:
         how = self.cfg["scenarios"].get(cmd.scenario, {"mode": "automated", "tracking": False})
         targets = np.array([t.p_mm for t in plan.targets])
+        check = self.cfg["device_check"]
+        self.node.publish("device/cmd/plan", m.DevicePlan(
+            plan_id=plan.plan_id, tip_offset_mm=np.asarray(self.calibration.tip_offset_mm, float),
+            plane_normal=np.asarray(self.surface.normal, float), plane_point_mm=np.asarray(self.surface.point_mm, float),
+            target_ids=np.array([t.target_id for t in plan.targets], np.int64), targets_mm=targets,
+            zones=self.plan_zones, tracking=bool(how["tracking"]),
+            tolerance_um=float(check["manual_um"] if how["mode"] == "manual"
+                               else cmd.threshold_um + check["margin_um"])))
         self.permit_laser("treat")
         pid = self.send_program("treat", targets_mm=targets, target_ids=np.array([t.target_id for t in plan.targets]),
                                 threshold_um=float(cmd.threshold_um), rcm_mm=self.plan_rcm, mode=how["mode"],
@@ -330,12 +362,23 @@ class Orchestrator:
             raise SessionError(f"treatment not finished after {self.cfg['treat_timeout_s']:.0f} device seconds")
         if self.ctrl.fault:
             raise SessionError(f"treatment stopped: controller fault {self.ctrl.fault}")
+        self.disable_laser("treatment finished")
         fired = [e for e in self.laser if e.fired]
         end_ns = max((e.stamp_ns for e in fired), default=start_ns)
         self.send_program("stop")
         return {"start_ns": start_ns, "end_ns": end_ns, "time_s": (end_ns - start_ns) / 1e9,
                 "burns": len(fired), "refusals": dict(self.ctrl.refusals),
-                "device_refusals": sum(1 for e in self.laser if not e.fired)}
+                "device_refusals": self.device_refusals(),
+                "device_check_um": [round(e.check_error_um, 1) for e in fired]}
+
+    def device_refusals(self) -> dict:
+        """The device's refused shots of this session, counted by reason."""
+        out: dict[str, int] = {}
+        for e in self.laser:
+            if not e.fired:
+                for r in e.refusals:
+                    out[r] = out.get(r, 0) + 1
+        return out
 
     def finish(self, report: dict, plan: m.Plan, out: Path) -> None:
         treat = report["treat"]

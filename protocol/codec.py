@@ -27,6 +27,14 @@ class DecodeError(ProtocolError):
         super().__init__(f"rejected message on '{key}': field '{field}': {reason}")
 
 
+class Invalid(ValueError):
+    """Raised by a message's `validate()`: the field and why the value makes no sense."""
+
+    def __init__(self, field: str, reason: str):
+        self.field, self.reason = field, reason
+        super().__init__(f"{field}: {reason}")
+
+
 class EncodeError(ProtocolError):
     """A message object that does not fit its own schema (a bug in the sender)."""
 
@@ -98,7 +106,16 @@ class Message:
             if name not in obj:
                 raise DecodeError(key, name, "missing")
             values[name] = _from_wire(obj[name], spec, key, name)
-        return cls(**values)
+        msg = cls(**values)
+        try:
+            msg.validate()
+        except Invalid as exc:
+            raise DecodeError(key, exc.field, exc.reason) from None
+        return msg
+
+    def validate(self) -> None:
+        """Meaning beyond types: raise Invalid(field, reason) for a value that makes no sense. Runs on
+        every decode, so a service never sees such a message."""
 
 
 def encode(msg: Message) -> bytes:
@@ -210,7 +227,7 @@ def _array_from_wire(v: Any, spec: Spec, key: str, name: str) -> np.ndarray:
     if not isinstance(data, bytes):
         raise DecodeError(key, name, "array data is not bytes")
     dt = np.dtype(spec.dtype).newbyteorder("<")
-    expected = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+    expected = math.prod(shape) * dt.itemsize   # Python ints: a huge shape cannot overflow into a match
     if len(data) != expected:
         raise DecodeError(key, name, f"{len(data)} bytes of data for shape {tuple(shape)} (expected {expected})")
     arr = np.frombuffer(data, dtype=dt).reshape(shape)

@@ -127,10 +127,13 @@ def render() -> str:
         out.append("")
     out += ["## Constants", "",
             "- Beam detection reasons: " + ", ".join(f"`{r}`" for r in m.BEAM_REASONS),
-            "- Fire conditions (all must be `true` in `LaserFire.conditions`) and the refusal each one names: "
-            + ", ".join(f"`{c}`→`{r}`" for c, r in m.FIRE_CONDITIONS.items()),
-            "- Other refusal reasons: " + ", ".join(f"`{r}`" for r in m.REFUSAL_REASONS
-                                                   if r not in m.FIRE_CONDITIONS.values()),
+            "- The controller's interlock refusals (`ControllerState.refusals`): "
+            + ", ".join(f"`{r}`" for r in m.REFUSAL_REASONS),
+            "- The device's refusals of a shot (`LaserEvent.refusals`, `DeviceStatus.refusals`): "
+            + ", ".join(f"`{r}`" for r in m.DEVICE_REFUSAL_REASONS),
+            "- Arming: the laser is armed only while the controller's `ArmRequest` (renewed, a 50 ms lease) "
+            "and the orchestrator's `SessionPermit` with the operator's enable (renewed, a 500 ms lease) are "
+            "both current, by the device clock at receipt; a lapsed or withdrawn grant is never revived.",
             "- Session phases: " + ", ".join(f"`{p}`" for p in m.PHASES), ""]
     return "\n".join(out)
 

@@ -5,25 +5,34 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.codec import A, F, Message
+from protocol.codec import A, F, Invalid, Message
+
+MAX_THRESHOLD_UM = 1000.0     # a firing threshold above 1 mm is no aim at all
+MAX_RATE_HZ = 50.0           # manual repetition rate: a 20 ms pulse leaves no room above this
 
 BEAM_REASONS = ("ok", "not_found", "saturated", "low_contrast", "ambiguous", "no_frame", "processing_error")
+# The controller's interlock refusals (ControllerState.refusals) and the device's own (LaserEvent.refusals,
+# DeviceStatus.refusals): the device re-checks every shot from its own state, trusting no sender.
 REFUSAL_REASONS = ("vision_stale", "beam_invalid", "depth_out_of_range", "tracker_unhealthy",
                    "target_not_in_plan", "target_already_burnt", "in_avoidance_zone", "not_treating",
-                   "operator_enable_released", "device_disabled", "laser_not_armed", "pulse_in_progress",
-                   "conditions_missing")
-# The interlock's conditions, as a fire command carries them, and the refusal each one's absence names.
-FIRE_CONDITIONS = {
-    "vision_fresh": "vision_stale",
-    "beam_valid": "beam_invalid",
-    "depth_in_range": "depth_out_of_range",
-    "tracker_healthy": "tracker_unhealthy",
-    "target_in_plan": "target_not_in_plan",
-    "target_not_burnt": "target_already_burnt",
-    "outside_zones": "in_avoidance_zone",
-    "treating": "not_treating",
-    "operator_enable": "operator_enable_released",
-}
+                   "operator_enable_released", "device_disabled", "laser_not_armed", "pulse_in_progress")
+DEVICE_REFUSAL_REASONS = (
+    "permit_denied",             # the session's permit is not held (never granted, withdrawn, or lapsed)
+    "arm_not_requested",         # the controller's arm request is not current (none, released, or lapsed)
+    "operator_enable_released",  # the operator's enable (held, inside the permit) is not current
+    "stale_shot",                # the fire's stamp is older than the device allows
+    "shot_from_future",          # the fire's stamp is ahead of the device clock
+    "duplicate_shot",            # a shot id not above every shot id seen in this run
+    "no_plan",                   # the session gave the device no plan for this run
+    "target_not_in_plan",
+    "target_already_burnt",
+    "no_pose",                   # the device has no ASAP pose to aim check with
+    "beam_off_target",           # the beam from the device's own pose is not within tolerance of the target
+    "in_avoidance_zone",
+    "tracker_unhealthy",         # tracking: no fresh healthy eye transform to move the plan with
+    "pulse_in_progress",
+    "device_inactive",
+)
 PHASES = ("idle", "calibrate", "reconstruct", "plan", "treat", "report", "done", "paused", "aborted")
 DRIVER_STATES = ("unconfigured", "inactive", "active", "finalized", "disconnected", "error")
 
@@ -71,18 +80,24 @@ class CameraFrame(Message):
 class LaserEvent(Message):
     """The device's answer to a fire command: fired (with the pulse) or refused (with reasons)."""
     SCHEMA = "micron.LaserEvent"
+    VERSION = 2
     stamp_ns: int = F("int", unit="ns")
+    shot_id: int = F("int", doc="the fire command's shot id (-1: a burn no command asked for)")
     target_id: int = F("int", doc="target the command named")
     fired: bool = F("bool")
     burn_id: int = F("int", doc="burn counter, -1 when refused")
     pulse_ns: int = F("int", unit="ns", doc="pulse duration")
     refusals: list = F("list", item=F("str").metadata["spec"], doc="reasons when refused")
+    check_error_um: float = F("float", unit="um", doc="in-plane distance from the device's own beam (its ASAP "
+                              "pose, the session's calibration and plane) to the target; -1 when not computed")
 
 
 @dataclass
 class DeviceStatus(Message):
-    """The driver's lifecycle state and the device's flags."""
+    """The driver's lifecycle state, the device's flags and its laser safety: both arming channels, the
+    reason the laser is not armed, and every refused shot counted by reason."""
     SCHEMA = "micron.DeviceStatus"
+    VERSION = 2
     stamp_ns: int = F("int", unit="ns")
     driver: str = F("str", doc="driver name (sim, replay, micron)")
     state: str = F("str", choices=DRIVER_STATES)
@@ -95,11 +110,21 @@ class DeviceStatus(Message):
     detail: str = F("str", doc="human-readable note (e.g. 'not connected')")
     reset_id: int = F("int", doc="request_id of the last SimReset applied (-1: none), so a caller knows "
                       "the status it reads is the new world's")
+    permitted: bool = F("bool", False, doc="the session's permit is held and current")
+    arm_requested: bool = F("bool", False, doc="the controller's arm request is current")
+    operator_enable: bool = F("bool", False, doc="the operator's enable is held and current")
+    disarm_reason: str = F("str", "", doc="why the laser is not armed ('' when armed)")
+    plan_id: int = F("int", -1, doc="the plan the device checks shots against (-1: none)")
+    shots_fired: int = F("int", 0, doc="shots the device passed to the laser in this run")
+    refusals: dict = F("dict", {}, doc="refusal reason -> shots refused for it in this run")
 
 
 @dataclass
 class Goal(Message):
-    """Tip goal and RCM for the manipulator; in lockstep also the controller's answer to a sample."""
+    """Tip goal and RCM for the manipulator; in lockstep also the controller's answer to a sample.
+
+    Its stamp must answer a sample the device published; commands counts the other commands the
+    controller sent with it (not negative)."""
     SCHEMA = "micron.Goal"
     stamp_ns: int = F("int", unit="ns", doc="stamp of the AsapPose this answers")
     tip_mm: np.ndarray = A((3,), unit="mm")
@@ -109,30 +134,61 @@ class Goal(Message):
     commands: int = F("int", doc="other device commands (fire, enable, operator) sent stamped with this tick: in "
                       "lockstep the device takes the answer once it holds all of them (keys travel apart)")
 
+    def validate(self) -> None:
+        if self.commands < 0:
+            raise Invalid("commands", f"{self.commands} is negative")
+
 
 @dataclass
 class LaserFire(Message):
-    """A fire request. The device refuses one whose conditions do not all hold (fail closed)."""
+    """A fire request: the controller's decision. The device re-checks it from its own state (arming,
+    the stamp against its clock, the shot id, the plan, its own beam from its own pose) and refuses
+    it on any doubt; the controller's view travels only as beam_error_um, for monitors."""
     SCHEMA = "micron.LaserFire"
-    stamp_ns: int = F("int", unit="ns")
-    target_id: int = F("int")
-    beam_error_um: float = F("float", unit="um")
-    conditions: dict = F("dict", doc="interlock condition name -> bool, as the controller checked them")
+    VERSION = 2
+    stamp_ns: int = F("int", unit="ns", doc="the pose tick the decision answers (device clock)")
+    shot_id: int = F("int", doc="increases with every fire command of a run (a repeat is refused)")
+    target_id: int = F("int", doc="the planned target it aims at")
+    beam_error_um: float = F("float", unit="um", doc="the controller's estimate (not used by the device)")
+
+    def validate(self) -> None:
+        if self.shot_id < 0:
+            raise Invalid("shot_id", f"{self.shot_id} is negative")
 
 
 @dataclass
 class DeviceEnable(Message):
-    """Servo enable and laser arming. Disabling the laser always wins.
-
-    The laser is armed only while both the session and the controller say so: a message whose
-    source starts with "orchestrator" sets the session's permission (a disarm there is a veto that
-    holds until the orchestrator re-arms); any other source requests arming. So a controller's arm
-    that crosses an abort in flight stays ineffective. The permission starts granted."""
+    """The manipulator's servo enable (the controller's). Arming the laser is not here: see ArmRequest
+    and SessionPermit."""
     SCHEMA = "micron.DeviceEnable"
+    VERSION = 2
     stamp_ns: int = F("int", unit="ns")
     enabled: bool = F("bool")
-    laser_armed: bool = F("bool")
-    source: str = F("str", doc="who sent it; 'orchestrator...' is the session's permission")
+
+
+@dataclass
+class ArmRequest(Message):
+    """The controller's channel of arming: a lease the device holds for 50 ms of device time, so the
+    controller renews it (every 20 ms) while it wants the laser armed. Released by armed=false."""
+    SCHEMA = "micron.ArmRequest"
+    stamp_ns: int = F("int", unit="ns", doc="the pose tick it answers")
+    armed: bool = F("bool")
+    program_id: int = F("int", doc="the treat program it arms for")
+
+
+@dataclass
+class SessionPermit(Message):
+    """The session's channel of arming and the operator's enable, renewed within 500 ms of device time.
+
+    A grant lapses when not renewed, and is withdrawn by permitted=false; a lapsed or withdrawn grant
+    never comes back (its later renewals are refused): arming again takes a new grant_id. The
+    device starts with no grant, and a reset or a restart forgets it."""
+    SCHEMA = "micron.SessionPermit"
+    stamp_ns: int = F("int", unit="ns", doc="latest device stamp the orchestrator saw")
+    grant_id: int = F("int", doc="one per decision to permit (treat, resume)")
+    permitted: bool = F("bool")
+    operator_enable: bool = F("bool", doc="the operator's enable (a held foot switch): live, lapses with the grant")
+    reason: str = F("str", doc="why (for the log)")
 
 
 @dataclass
@@ -255,7 +311,37 @@ class Waypoint(Message):
 class Zone(Message):
     SCHEMA = "micron.Zone"
     center_mm: np.ndarray = A((3,), unit="mm")
-    radius_mm: float = F("float", unit="mm")
+    radius_mm: float = F("float", unit="mm", doc="> 0")
+
+    def validate(self) -> None:
+        if not self.radius_mm > 0:
+            raise Invalid("radius_mm", f"{self.radius_mm} is not > 0")
+
+
+@dataclass
+class DevicePlan(Message):
+    """What the device checks each shot against: the session's calibration, plane and targets."""
+    SCHEMA = "micron.DevicePlan"
+    plan_id: int = F("int")
+    tip_offset_mm: np.ndarray = A((3,), unit="mm", doc="calibrated tool offset, platform frame")
+    plane_normal: np.ndarray = A((3,), doc="reconstructed plane's unit normal")
+    plane_point_mm: np.ndarray = A((3,), unit="mm", doc="a point on the plane")
+    target_ids: np.ndarray = A((None,), dtype="int64")
+    targets_mm: np.ndarray = A((None, 3), unit="mm", doc="on the plane, at plan time")
+    zones: list = F("list", item=F("msg", msg=Zone).metadata["spec"], doc="avoidance disks on the plane")
+    tolerance_um: float = F("float", unit="um", doc="the largest in-plane distance from its beam to the target "
+                            "at which the device fires")
+    tracking: bool = F("bool", doc="move targets, zones and plane with the tracker's eye transform")
+
+    def validate(self) -> None:
+        if len(self.target_ids) != len(self.targets_mm) or len(set(self.target_ids.tolist())) != len(self.target_ids):
+            raise Invalid("target_ids", "one unique id per target")
+        if abs(float(np.linalg.norm(self.plane_normal)) - 1.0) > 1e-6:
+            raise Invalid("plane_normal", "not a unit vector")
+        if not 0.0 < self.tolerance_um <= 10 * MAX_THRESHOLD_UM:
+            raise Invalid("tolerance_um", f"{self.tolerance_um} is not in (0, {10 * MAX_THRESHOLD_UM:g}]")
+        if float(np.linalg.norm(self.tip_offset_mm)) < 1.0:
+            raise Invalid("tip_offset_mm", "shorter than 1 mm: not a tool")
 
 
 @dataclass
@@ -277,6 +363,29 @@ class ControllerProgram(Message):
     calibration_id: int = F("int", doc="the controller waits until it holds this calibration (-1: none)")
     surface_id: int = F("int", doc="likewise the surface (-1: none)")
     operator_enable: bool = F("bool", doc="the operator's enable (foot switch)")
+
+    def validate(self) -> None:
+        n = len(self.waypoints)
+        if self.kind == "hold" and n != 1:
+            raise Invalid("waypoints", f"a hold program holds one waypoint, got {n}")
+        if self.kind == "trajectory":
+            if n == 0:
+                raise Invalid("waypoints", "a trajectory needs at least one waypoint")
+            times = [w.t_s for w in self.waypoints]
+            if times[0] < 0 or any(b <= a for a, b in zip(times, times[1:])):
+                raise Invalid("waypoints", "waypoint times must start at >= 0 and increase strictly")
+        if self.kind == "treat":
+            if len(self.targets_mm) == 0:
+                raise Invalid("targets_mm", "a treat program needs at least one target")
+            if len(self.target_ids) != len(self.targets_mm) or \
+                    len(set(self.target_ids.tolist())) != len(self.target_ids):
+                raise Invalid("target_ids", "one unique id per target")
+            if not 0.0 < self.threshold_um <= MAX_THRESHOLD_UM:
+                raise Invalid("threshold_um", f"{self.threshold_um} is not in (0, {MAX_THRESHOLD_UM:g}]")
+            if not self.d_lim_mm > 0:
+                raise Invalid("d_lim_mm", f"{self.d_lim_mm} is not > 0")
+            if self.mode == "manual" and not 0.0 < self.rate_hz <= MAX_RATE_HZ:
+                raise Invalid("rate_hz", f"{self.rate_hz} is not in (0, {MAX_RATE_HZ:g}]")
 
 
 @dataclass
@@ -320,6 +429,28 @@ class SessionCommand(Message):
     out_dir: str = F("str")
     request_id: int = F("int")
     until: str = F("str", choices=("", "reconstruct"), doc="'' for the whole session; 'reconstruct' stops after it")
+
+    def validate(self) -> None:
+        if self.command != "start":
+            return
+        problem = start_problem(self.scenario, self.threshold_um, self.rate_hz, self.seed)
+        if problem:
+            raise Invalid(*problem)
+
+
+def start_problem(scenario: str, threshold_um: float, rate_hz: float, seed: int) -> tuple[str, str] | None:
+    """(field, reason) for session parameters that make no sense, else None: shared by the CLI, the web
+    page and the decoder of `session/cmd`."""
+    import math
+    if not scenario:
+        return "scenario", "empty"
+    if not (math.isfinite(threshold_um) and 0.0 < threshold_um <= MAX_THRESHOLD_UM):
+        return "threshold_um", f"{threshold_um} is not a finite number in (0, {MAX_THRESHOLD_UM:g}] um"
+    if not (math.isfinite(rate_hz) and 0.0 < rate_hz <= MAX_RATE_HZ):
+        return "rate_hz", f"{rate_hz} is not a finite number in (0, {MAX_RATE_HZ:g}] Hz"
+    if not 0 <= seed < 2 ** 32:
+        return "seed", f"{seed} is not in [0, 2^32)"
+    return None
 
 
 @dataclass

@@ -127,7 +127,7 @@ class FireRequest:
     target_id: int
     target_index: int
     target_mm: np.ndarray
-    conditions: dict  # interlock.conditions_to_dict: the device re-checks with device_accepts()
+    conditions: dict  # interlock.conditions_to_dict: the controller's record of why it fired (not sent)
 
 
 @dataclass(frozen=True)

@@ -1,13 +1,13 @@
 """The interlock: the laser fires only when every condition holds (fail closed).
 
-The reason names are part of the protocol. The same conditions travel in the fire command
-(conditions_to_dict) so the device can re-check them with device_accepts() before it fires, against its
-own clock if it passes one.
+The reason names are part of the protocol. The decision is the controller's alone: the fire command
+carries no conditions, and the device re-checks each shot from its own state (services/device/safety.py),
+so nothing the controller asserts about itself can make the device fire.
 """
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -32,9 +32,6 @@ REASONS = (
     NOT_TREATING,
     OPERATOR_ENABLE_RELEASED,
 )
-
-# Only device_accepts() says this, for a conditions dict it cannot read; it is not an interlock reason.
-MALFORMED_CONDITIONS = "malformed_conditions"
 
 TREAT_PHASE = "treat"
 # Two frame periods at 30 Hz (33.4 ms each, rounded up), by stamps.
@@ -66,10 +63,6 @@ class FireConditions:
 
     def to_dict(self) -> dict:
         return conditions_to_dict(self)
-
-    @classmethod
-    def from_dict(cls, d: dict) -> "FireConditions":
-        return conditions_from_dict(d)
 
 
 @dataclass(frozen=True)
@@ -150,99 +143,3 @@ def conditions_to_dict(c: FireConditions) -> dict:
         "operator_enable": bool(c.operator_enable),
         "vision_stale_after_ns": int(c.vision_stale_after_ns),
     }
-
-
-def _vec3(name, v, optional=True):
-    if v is None:
-        if optional:
-            return None
-        raise ValueError(f"{name}: required, got None")
-    if not isinstance(v, (list, tuple)) or len(v) != 3:
-        raise ValueError(f"{name}: expected 3 numbers, got {v!r}")
-    return tuple(_float(f"{name}[{i}]", x) for i, x in enumerate(v))
-
-
-def _bool(name, v):
-    if not isinstance(v, bool):
-        raise ValueError(f"{name}: expected a bool, got {v!r}")
-    return v
-
-
-def _int(name, v, optional=False):
-    if v is None and optional:
-        return None
-    if isinstance(v, bool) or not isinstance(v, int):
-        raise ValueError(f"{name}: expected an int, got {v!r}")
-    return v
-
-
-def _float(name, v, optional=False):
-    if v is None and optional:
-        return None
-    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-        raise ValueError(f"{name}: expected a finite number, got {v!r}")
-    return float(v)
-
-
-def conditions_from_dict(d: dict) -> FireConditions:
-    """Inverse of conditions_to_dict; raises ValueError naming the field on anything malformed."""
-    if not isinstance(d, dict):
-        raise ValueError(f"conditions: expected a dict, got {type(d).__name__}")
-    known = {f.name for f in fields(FireConditions)}
-    unknown = set(d) - known
-    if unknown:
-        raise ValueError(f"conditions: unknown fields {sorted(unknown)}")
-    required = {"stamp_ns", "vision_frame_stamp_ns", "beam_valid", "beam_mm", "d_tip_mm", "d_lim_mm",
-                "depth_tolerance_mm", "tracking", "tracker_healthy", "target_id", "plan_target_ids",
-                "burnt_target_ids"}
-    missing = required - set(d)
-    if missing:
-        raise ValueError(f"conditions: missing fields {sorted(missing)}")
-    zones = []
-    for i, z in enumerate(d.get("avoidance_zones", [])):
-        if not isinstance(z, (list, tuple)) or len(z) != 2:
-            raise ValueError(f"avoidance_zones[{i}]: expected [centre_mm, radius_mm], got {z!r}")
-        zones.append((_vec3(f"avoidance_zones[{i}].centre", z[0], optional=False),
-                      _float(f"avoidance_zones[{i}].radius", z[1])))
-    for key in ("plan_target_ids", "burnt_target_ids"):
-        if not isinstance(d[key], (list, tuple)):
-            raise ValueError(f"{key}: expected a list of ints, got {d[key]!r}")
-    phase = d.get("phase", "")
-    if not isinstance(phase, str):
-        raise ValueError(f"phase: expected a str, got {phase!r}")
-    return FireConditions(
-        stamp_ns=_int("stamp_ns", d["stamp_ns"]),
-        vision_frame_stamp_ns=_int("vision_frame_stamp_ns", d["vision_frame_stamp_ns"], optional=True),
-        beam_valid=_bool("beam_valid", d["beam_valid"]),
-        beam_mm=_vec3("beam_mm", d["beam_mm"]),
-        d_tip_mm=_float("d_tip_mm", d["d_tip_mm"], optional=True),
-        d_lim_mm=_float("d_lim_mm", d["d_lim_mm"]),
-        depth_tolerance_mm=_float("depth_tolerance_mm", d["depth_tolerance_mm"]),
-        tracking=_bool("tracking", d["tracking"]),
-        tracker_healthy=_bool("tracker_healthy", d["tracker_healthy"]),
-        target_id=_int("target_id", d["target_id"], optional=True),
-        plan_target_ids=tuple(_int(f"plan_target_ids[{i}]", v) for i, v in enumerate(d["plan_target_ids"])),
-        burnt_target_ids=tuple(_int(f"burnt_target_ids[{i}]", v) for i, v in enumerate(d["burnt_target_ids"])),
-        avoidance_zones=tuple(zones),
-        plane_normal=_vec3("plane_normal", d.get("plane_normal")),
-        phase=phase,
-        operator_enable=_bool("operator_enable", d.get("operator_enable", False)),
-        vision_stale_after_ns=_int("vision_stale_after_ns",
-                                   d.get("vision_stale_after_ns", DEFAULT_VISION_STALE_AFTER_NS)),
-    )
-
-
-def device_accepts(conditions_dict: dict, now_ns: int | None = None) -> tuple[bool, list[str]]:
-    """The device's re-check of a fire command's conditions. Fails closed: a dict it cannot read is
-    refused with [MALFORMED_CONDITIONS + ': ' + what was wrong]. With now_ns (the device clock at
-    receipt) staleness is judged at the moment of firing, not when the controller decided."""
-    try:
-        c = conditions_from_dict(conditions_dict)
-    except (ValueError, TypeError, KeyError) as exc:
-        return False, [f"{MALFORMED_CONDITIONS}: {exc}"]
-    reasons = evaluate(c, now_ns)
-    return not reasons, reasons
-
-
-# The brief's short name for the inverse of conditions_to_dict.
-from_dict = conditions_from_dict

@@ -4,6 +4,11 @@ In accelerated mode (poses flagged `lockstep`) the node makes the run determinis
 for the frame triggered at stamp f is applied at the first tick >= f + vision_latency (the latency a
 real pipeline has, modelled in device time), and the node waits for that result before answering the
 tick. With no program to run, it waits for one, so the simulated world pauses between phases.
+
+Every tick is answered, whatever fails while handling it: a failure stops the program, releases the
+arm request, and the fault goes out on `controller/state` (a silent controller would freeze lockstep).
+While a treat program runs the node renews its arm request (`device/cmd/arm`) every ARM_RENEW_NS of
+device time; the device's lease lapses 50 ms after the last one.
 """
 from __future__ import annotations
 
@@ -20,24 +25,21 @@ from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
 from services.controller import core as C
-from services.controller import interlock as il
 from services.node import Node, serve
 
 log = logging.getLogger("micron.controller")
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "controller.yaml"
+ARM_RENEW_NS = 20_000_000
 
 
 def load_config(path: Path = CONFIG) -> dict:
     return yaml.safe_load(path.read_text()) or {}
 
 
-def fire_conditions(refusals: list[str]) -> dict[str, bool]:
-    """The protocol's boolean conditions from the core's refusal reasons (all true to fire)."""
-    return {cond: reason not in refusals for cond, reason in m.FIRE_CONDITIONS.items()}
-
-
 def to_program(msg: m.ControllerProgram):
     if msg.kind == "hold":
+        if len(msg.waypoints) != 1:    # the decoder refuses it; a program built in-process may not be checked
+            raise ValueError(f"a hold program holds one waypoint, got {len(msg.waypoints)}")
         w = msg.waypoints[0]
         return C.Hold(w.tip_mm, w.rcm_mm)
     if msg.kind == "trajectory":
@@ -71,6 +73,10 @@ class ControllerNode:
         node.subscribe("device/laser/event", self.on_laser)
         node.subscribe("controller/cmd", self.on_program)
         node.subscribe("session/state", lambda s: self.core.set_phase(s.phase))
+        # the operator's enable is live: it travels in the session's permit, which the device checks too
+        node.subscribe("device/cmd/permit", self.on_permit)
+        self.permit_enable = False
+        self.node_fault = ""
         node.liveliness_token("lockstep/controller")
         prefix = node.key("lockstep/")
         node._declared.append(node.session.liveliness().declare_subscriber(
@@ -96,6 +102,7 @@ class ControllerNode:
         self.pending_fire: m.LaserFire | None = None   # decided between answer ticks, sent at the next
         self.sent_this_tick = 0
         self.last_goal = None
+        self.arm_sent_ns: int | None = None    # stamp of the last arm request sent (None: released)
 
     def _token(self, sample: zenoh.Sample, prefix: str) -> None:
         name = str(sample.key_expr)[len(prefix):]
@@ -116,12 +123,20 @@ class ControllerNode:
     def on_program(self, msg: m.ControllerProgram) -> None:
         self.queued.append(msg)
 
+    def on_permit(self, msg: m.SessionPermit) -> None:
+        self.permit_enable = bool(msg.permitted and msg.operator_enable)
+        program = self.program_msg
+        self.core.set_operator_enable(self.permit_enable and program is not None and program.operator_enable)
+
     # ------------------------------------------------------------ waiting (lockstep only)
-    def pump(self, until, what: str) -> bool:
+    def pump(self, until, what: str, timeout_s: float | None = None) -> bool:
         """Dispatch other messages until `until()` holds. A pose cannot come while the device waits for
-        this tick's answer, unless the world was reset: then this tick is moot and the wait ends."""
+        this tick's answer, unless the world was reset: then this tick is moot and the wait ends.
+        With timeout_s, False once that much wall time passed."""
         t0 = last_warn = time.monotonic()
         while not until():
+            if timeout_s is not None and time.monotonic() - t0 > timeout_s:
+                return False
             item = self.node.next_event(0.05)
             if self.node.stop_event.is_set():
                 return False
@@ -147,7 +162,36 @@ class ControllerNode:
     def on_pose(self, pose: m.AsapPose) -> None:
         self.deferred.append(pose)
         while self.deferred:
-            self.tick(self.deferred.popleft())
+            p = self.deferred.popleft()
+            self.answered = False
+            try:
+                self.tick(p)
+            except Exception as exc:   # a bug or a message that makes no sense: stop, say so, still answer
+                self.fail(p, f"{type(exc).__name__}: {exc}")
+
+    def fail(self, pose: m.AsapPose, why: str) -> None:
+        log.exception("controller: tick %d failed: %s", pose.stamp_ns, why)
+        self.node_fault = why
+        self.node.last_error = f"tick {pose.stamp_ns}: {why}"
+        self.node.stats["tick_errors"] = self.node.stats.get("tick_errors", 0) + 1
+        self.pending_fire = None
+        try:
+            self.core.stop_program()
+        except Exception:
+            pass
+        if pose.answer or not pose.lockstep:
+            if self.arm_sent_ns is not None:
+                self.send("device/cmd/arm", m.ArmRequest(stamp_ns=pose.stamp_ns, armed=False, program_id=-1))
+                self.arm_sent_ns = None
+            if not self.answered:
+                sent, self.sent_this_tick = self.sent_this_tick, 0
+                self.node.publish("device/cmd/goal", m.Goal(stamp_ns=pose.stamp_ns, tip_mm=np.zeros(3),
+                                                           rcm_mm=np.zeros(3), offset_mm=np.array([0.0, 0.0, 54.0]),
+                                                           hold=True, commands=sent))
+        try:
+            self.publish_state(force=True)
+        except Exception:
+            log.exception("controller: state not published")
 
     def tick(self, pose: m.AsapPose) -> None:
         if pose.stamp_ns <= self.last_stamp:
@@ -166,27 +210,31 @@ class ControllerNode:
                 return
         if may_act and self.queued:
             if lockstep and not self._program_ready(self.queued[0]):
-                if not self.pump(lambda: self._program_ready(self.queued[0]), "the program's calibration/surface"):
-                    return
-            if self._program_ready(self.queued[0]) or not lockstep:
+                if not self.pump(lambda: self._program_ready(self.queued[0]), "the program's calibration/surface",
+                                 self.result_timeout_s):
+                    if self.node.stop_event.is_set() or self.deferred:
+                        return     # stopping, or a world reset came while waiting: this tick is moot
+                    bad = self.queued.popleft()
+                    raise ValueError(f"program {bad.program_id}: calibration {bad.calibration_id} / surface "
+                                     f"{bad.surface_id} never arrived")
+            if self._program_ready(self.queued[0]):
                 self.start(self.queued[0], pose.stamp_ns)
         self.apply_results(pose.stamp_ns, lockstep)
         R = Rotation.from_quat(pose.platform_q_xyzw).as_matrix()
         out = self.core.on_pose(pose.stamp_ns, pose.platform_p_mm, R, pose.handle_p_mm,
                                 Rotation.from_quat(pose.handle_q_xyzw).as_matrix())
         if out.fire is not None:
-            refusals = il.evaluate(il.conditions_from_dict(out.fire.conditions), pose.stamp_ns)
             st = self.core.state()
             self.pending_fire = m.LaserFire(
-                stamp_ns=pose.stamp_ns, target_id=out.fire.target_id,
-                beam_error_um=float(st.beam_error_um if st.beam_error_um is not None else -1.0),
-                conditions=fire_conditions(refusals))
+                stamp_ns=pose.stamp_ns, shot_id=out.fire.shot_id, target_id=out.fire.target_id,
+                beam_error_um=float(st.beam_error_um if st.beam_error_um is not None else -1.0))
         if out.goal is not None:
             self.last_goal = out.goal
         self._axis = R @ self.core.offset_mm / np.linalg.norm(self.core.offset_mm)
         self._pose = (pose.platform_p_mm, pose.platform_q_xyzw)
         if not may_act:
             return
+        self.renew_arm(pose.stamp_ns)
         if self.pending_fire is not None:
             self.pending_fire.stamp_ns = pose.stamp_ns   # it goes with this answer
             self.send("device/cmd/laser", self.pending_fire)
@@ -199,6 +247,7 @@ class ControllerNode:
         else:
             self.node.publish("device/cmd/goal", m.Goal(stamp_ns=pose.stamp_ns, tip_mm=g.tip_mm, rcm_mm=g.rcm_mm,
                                                        offset_mm=g.offset_mm, hold=False, commands=sent))
+        self.answered = True
         self.ticks += 1
         self.publish_state(force=self.ticks % self.state_every == 0 or self.core.program_done)
 
@@ -238,6 +287,23 @@ class ControllerNode:
             for k in [k for k in d if k < (self.frames[0][0] if self.frames else self.last_frame_seq + 1) - 60]:
                 d.pop(k)
 
+    def wants_arm(self) -> bool:
+        msg = self.program_msg
+        return (msg is not None and msg.kind == "treat" and not self.core.program_done
+                and self.core.fault is None and not self.node_fault)
+
+    def renew_arm(self, stamp_ns: int) -> None:
+        """The arm request is a lease: renewed while treating, released once when not."""
+        if self.wants_arm():
+            if self.arm_sent_ns is None or stamp_ns - self.arm_sent_ns >= ARM_RENEW_NS:
+                self.send("device/cmd/arm", m.ArmRequest(stamp_ns=stamp_ns, armed=True,
+                                                         program_id=self.program_msg.program_id))
+                self.arm_sent_ns = stamp_ns
+        elif self.arm_sent_ns is not None:
+            self.send("device/cmd/arm", m.ArmRequest(stamp_ns=stamp_ns, armed=False,
+                                                     program_id=self.program_msg.program_id if self.program_msg else -1))
+            self.arm_sent_ns = None
+
     def send(self, rel: str, msg) -> None:
         """A device command stamped with this tick; the answer says how many went out (lockstep)."""
         self.node.publish(rel, msg)
@@ -251,18 +317,18 @@ class ControllerNode:
     def start(self, msg: m.ControllerProgram, stamp_ns: int) -> None:
         self.queued.popleft()
         self.program_msg = msg
+        self.node_fault = ""
         if msg.calibration_id >= 0:
             self.core.set_calibration(self.calibrations[msg.calibration_id].tip_offset_mm)
         if msg.surface_id >= 0:
             s = self.surfaces[msg.surface_id]
             self.core.set_plane(s.normal, s.point_mm)
-        self.core.set_operator_enable(msg.operator_enable)
+        self.core.set_operator_enable(msg.operator_enable and self.permit_enable)
         program = to_program(msg)
-        # enable and arming travel with the program, from this session, so they keep their order
+        # the servo enable travels with the program, so they keep their order; the arm request follows
+        # at this tick's answer (renew_arm)
         manual = msg.kind == "treat" and msg.mode == "manual"
-        self.send("device/cmd/enable", m.DeviceEnable(
-            stamp_ns=stamp_ns, enabled=program is not None and not manual,
-            laser_armed=msg.kind == "treat", source="controller"))
+        self.send("device/cmd/enable", m.DeviceEnable(stamp_ns=stamp_ns, enabled=program is not None and not manual))
         if manual:
             self.send("device/cmd/operator", m.OperatorTargets(stamp_ns=stamp_ns, targets_mm=msg.targets_mm))
         if program is None:
@@ -274,6 +340,7 @@ class ControllerNode:
                 log.error("controller: program %d refused: %s", msg.program_id, exc)
                 self.core.stop_program()
                 self.node.last_error = f"program {msg.program_id}: {exc}"
+                self.node_fault = f"program {msg.program_id} refused: {exc}"
         self.program_start_ns = stamp_ns
         self.publish_state(force=True)
 
@@ -283,7 +350,8 @@ class ControllerNode:
             return
         st = self.core.state()
         msg = self.program_msg
-        done = bool(st.program_done or st.fault is not None or (msg is not None and msg.kind == "stop"))
+        done = bool(st.program_done or st.fault is not None or bool(self.node_fault)
+                    or (msg is not None and msg.kind == "stop"))
         tip = self.core.tip_mm if self.core.tip_mm is not None else np.zeros(3)
         beam = self.core.beam_mm if self.core.beam_mm is not None else np.zeros(3)
         burnt = sorted(self.core.burnt_ids) if msg is not None and msg.kind == "treat" else []
@@ -298,7 +366,8 @@ class ControllerNode:
             axis=getattr(self, "_axis", np.array([0.0, 0.0, -1.0])),
             platform_p_mm=self._pose[0], platform_q_xyzw=self._pose[1],
             program_start_ns=getattr(self, "program_start_ns", -1), goal_mode=st.goal_mode or "",
-            fault=st.fault or "", refusals=dict(st.refusal_counts), burnt_ids=[int(i) for i in burnt]))
+            fault=st.fault or self.node_fault or "", refusals=dict(st.refusal_counts),
+            burnt_ids=[int(i) for i in burnt]))
         self.node.stats.update(ticks=self.ticks, burns=st.burns_done, refusals=dict(st.refusal_counts))
 
 

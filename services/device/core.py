@@ -1,24 +1,13 @@
-"""The device node's core: the fire check every driver shares, and the tick's command buffer.
+"""The device node's core: the tick's command buffer, and the laser's safety (safety.py) applied to it.
 
-The device refuses a fire command that does not carry every interlock condition as true (fail
-closed): a missing condition counts as false.
+Fires are checked by `Safety` when they arrive (device clock at receipt) and queued for the next tick;
+a disarm before that tick drops them (refused, with the reason).
 """
 from __future__ import annotations
 
-import dataclasses
-
 from protocol import messages as m
 from services.device.driver import Commands
-
-SESSION_SOURCE = "orchestrator"   # DeviceEnable.source prefix of the session's permission
-
-
-def fire_refusals(fire: m.LaserFire, laser_armed: bool) -> list[str]:
-    """Reasons to refuse this fire command; empty when it may go to the driver."""
-    reasons = [reason for cond, reason in m.FIRE_CONDITIONS.items() if fire.conditions.get(cond) is not True]
-    if not laser_armed:
-        reasons.append("laser_not_armed")
-    return reasons
+from services.device.safety import Safety
 
 
 class CommandBuffer:
@@ -27,11 +16,13 @@ class CommandBuffer:
     def __init__(self) -> None:
         self.received: dict[int, int] = {}    # stamp -> commands received stamped with it (lockstep)
         self.pending = Commands()
-        self.enabled = False
-        self.laser_armed = False          # effective: the session permits and the controller asks
-        self.session_permits = True
-        self.arm_requested = False
+        self.safety = Safety()
+        self.driver_armed = False             # what the driver was last told
         self.refused: list[m.LaserEvent] = []
+
+    @property
+    def laser_armed(self) -> bool:
+        return self.safety.armed
 
     def goal(self, msg: m.Goal) -> None:
         if not msg.hold:
@@ -44,33 +35,52 @@ class CommandBuffer:
                 del self.received[k]
 
     def enable(self, msg: m.DeviceEnable) -> None:
-        if msg.source.startswith(SESSION_SOURCE):
-            # the session's permission: not one of the controller's counted tick commands
-            self.session_permits = msg.laser_armed
-        else:
-            self.count(msg.stamp_ns)
-            self.arm_requested = msg.laser_armed
-        # arming is the laser's own enable: the manual trials fire with the manipulator locked
-        self.enabled, self.laser_armed = msg.enabled, self.session_permits and self.arm_requested
-        self.pending.enable = dataclasses.replace(msg, laser_armed=self.laser_armed)
-        if not self.laser_armed:
-            # disarming wins over any fire queued before it
-            self.pending.fire.clear()
+        self.count(msg.stamp_ns)
+        self.pending.enable = msg
+
+    def arm(self, msg: m.ArmRequest, now_ns: int) -> None:
+        self.count(msg.stamp_ns)
+        self.safety.on_arm(msg, now_ns)
+        self.apply(now_ns)
+
+    def permit(self, msg: m.SessionPermit, now_ns: int) -> None:
+        # the session's channel: not one of the controller's counted tick commands
+        self.safety.on_permit(msg, now_ns)
+        self.apply(now_ns)
 
     def operator(self, msg: m.OperatorTargets) -> None:
         self.count(msg.stamp_ns)
         self.pending.operator = msg
 
-    def fire(self, msg: m.LaserFire, stamp_ns: int) -> None:
+    def fire(self, msg: m.LaserFire, now_ns: int) -> None:
         self.count(msg.stamp_ns)
-        reasons = fire_refusals(msg, self.laser_armed)
-        if reasons:
-            self.refused.append(m.LaserEvent(stamp_ns=stamp_ns, target_id=msg.target_id, fired=False,
-                                             burn_id=-1, pulse_ns=0, refusals=reasons))
+        check = self.safety.check(msg, now_ns)
+        if check.refusals:
+            self.refused.append(m.LaserEvent(stamp_ns=now_ns, shot_id=msg.shot_id, target_id=msg.target_id,
+                                             fired=False, burn_id=-1, pulse_ns=0, refusals=check.refusals,
+                                             check_error_um=check.error_um))
         else:
-            self.pending.fire.append(msg)
+            self.pending.fire.append((msg, check.error_um))
 
-    def take(self) -> tuple[Commands, list[m.LaserEvent]]:
+    def apply(self, now_ns: int) -> None:
+        """Lapse the leases at now_ns and tell the driver when the arming changed; a disarm drops the
+        fires queued before it."""
+        armed = self.safety.update(now_ns)
+        if armed != self.driver_armed:
+            self.pending.laser_armed = armed
+            self.driver_armed = armed
+        if not armed and self.pending.fire:
+            for msg, err in self.pending.fire:
+                reasons = self.safety.arming_refusals() or ["laser_not_armed"]
+                for r in reasons:
+                    self.safety.refusals[r] += 1
+                self.refused.append(m.LaserEvent(stamp_ns=now_ns, shot_id=msg.shot_id, target_id=msg.target_id,
+                                                 fired=False, burn_id=-1, pulse_ns=0, refusals=reasons,
+                                                 check_error_um=err))
+            self.pending.fire.clear()
+
+    def take(self, now_ns: int) -> tuple[Commands, list[m.LaserEvent]]:
+        self.apply(now_ns)
         cmds, refused = self.pending, self.refused
         self.pending, self.refused = Commands(), []
         return cmds, refused

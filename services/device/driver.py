@@ -51,8 +51,10 @@ class NotConnected(DriverError):
 class Commands:
     """What the device node hands to `write` for one tick (the device command keys)."""
     goal: m.Goal | None = None
-    enable: m.DeviceEnable | None = None
-    fire: list[m.LaserFire] = field(default_factory=list)     # already checked by the device node
+    enable: m.DeviceEnable | None = None                      # the servo
+    laser_armed: bool | None = None                           # the device's arming decision, when it changed
+    # (fire, the device's aim check in um) already checked by the device node's safety
+    fire: list[tuple[m.LaserFire, float]] = field(default_factory=list)
     operator: m.OperatorTargets | None = None
 
 

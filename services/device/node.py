@@ -6,10 +6,14 @@ accelerated  ticks as fast as the pipeline answers: while a controller holds the
              N = MICRON_LOCKSTEP_TICKS, default 1) waits for the controller's Goal answering its stamp;
              the controller emits commands only on those ticks, so one seed gives one result
 external     the driver has its own clock (real hardware): the node polls it
+
+The laser's safety is the device's own (safety.py): both arming channels are leases in device time,
+checked every tick, and every shot is re-checked on arrival; an arming change is published at once.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import logging
 import os
 import time
@@ -40,12 +44,17 @@ class DeviceNode:
         self.lockstep_timeouts = 0
         self.reset_pending = False
         self.answer_commands = 0
+        self.published_armed = False
         self.config = {"scenario": scenario, "seed": seed}
         node.subscribe("device/cmd/goal", self.on_goal)
-        # through self.cmds at call time: a reset replaces the buffer
+        # through self.cmds at call time: a reset replaces the buffer (and with it every grant and lease)
         node.subscribe("device/cmd/enable", lambda msg: self.cmds.enable(msg))
         node.subscribe("device/cmd/operator", lambda msg: self.cmds.operator(msg))
-        node.subscribe("device/cmd/laser", lambda msg: self.cmds.fire(msg, self.driver.stamp_ns))
+        node.subscribe("device/cmd/laser", self.on_fire)
+        node.subscribe("device/cmd/arm", lambda msg: self.cmds.arm(msg, self.driver.stamp_ns))
+        node.subscribe("device/cmd/permit", lambda msg: self.cmds.permit(msg, self.driver.stamp_ns))
+        node.subscribe("device/cmd/plan", self.on_plan)
+        node.subscribe("tracker/pose", lambda msg: self.cmds.safety.on_tracker(msg))
         node.subscribe("sim/cmd/reset", self.on_reset)
         node.subscribe("sim/cmd/postop", self.on_postop)
         ns = node.key("lockstep/")
@@ -67,6 +76,25 @@ class DeviceNode:
         self.answered_ns = max(self.answered_ns, msg.stamp_ns)
         self.answer_commands = msg.commands
 
+    def on_fire(self, msg: m.LaserFire) -> None:
+        self.cmds.fire(msg, self.driver.stamp_ns)
+        self.arming_changed()
+
+    def on_plan(self, msg: m.DevicePlan) -> None:
+        self.cmds.safety.on_plan(msg)
+        log.info("device: plan %d, %d targets, tolerance %.0f um%s", msg.plan_id, len(msg.target_ids),
+                 msg.tolerance_um, ", tracking" if msg.tracking else "")
+
+    def arming_changed(self) -> None:
+        """Publish the status at once when the arming changed (monitors and tests time the disarm)."""
+        armed = self.cmds.safety.armed
+        if armed != self.published_armed:
+            self.published_armed = armed
+            sf = self.cmds.safety
+            log.info("device: laser %s at %d ns%s", "armed" if armed else "disarmed", self.driver.stamp_ns,
+                     "" if armed else f" ({sf.reason})")
+            self.publish_status()
+
     def on_reset(self, msg: m.SimReset) -> None:
         if msg.clock != self.clock and self.clock != "external":
             self.clock = msg.clock
@@ -87,7 +115,8 @@ class DeviceNode:
     # ------------------------------------------------------------ one tick
     def tick(self) -> int | None:
         """write, read, publish; returns the stamp of the pose published (for lockstep), if any."""
-        commands, refused = self.cmds.take()
+        commands, refused = self.cmds.take(self.driver.stamp_ns)
+        self.arming_changed()
         if self.driver.state is State.ACTIVE:
             self.driver.write(commands)
         readings = self.driver.read(TICK_NS) if self.driver.state is State.ACTIVE else None
@@ -95,6 +124,8 @@ class DeviceNode:
             self.node.publish("device/laser/event", ev)
         if readings is None:
             return None
+        if readings.poses:
+            self.cmds.safety.on_pose(readings.poses[-1])
         lockstep = self.clock == "accelerated" and "controller" in self.participants
         last = None
         for pose in readings.poses:
@@ -106,6 +137,12 @@ class DeviceNode:
             self.node.publish("device/camera/left", left)
             self.node.publish("device/camera/right", right)
         for ev in readings.laser_events:
+            if ev.fired:
+                self.cmds.safety.fired(ev.target_id)
+                self.cmds.safety.shots_fired += 1
+            else:
+                for r in ev.refusals:
+                    self.cmds.safety.refusals[r] += 1
             self.node.publish("device/laser/event", ev)
         for rel, msg in readings.truth:
             self.node.publish(f"{K.TRUTH_PREFIX}/{rel}", msg)
@@ -115,9 +152,15 @@ class DeviceNode:
         return last
 
     def publish_status(self) -> None:
+        sf = self.cmds.safety
         self.node.stats.update(ticks=self.ticks, lockstep_timeouts=self.lockstep_timeouts,
-                               participants=sorted(self.participants))
-        self.node.publish("device/status", self.driver.status(self.clock))
+                               participants=sorted(self.participants), permit_revivals_refused=sf.revivals_refused)
+        st = dataclasses.replace(
+            self.driver.status(self.clock), laser_armed=bool(self.driver.laser_armed and sf.armed),
+            permitted=sf.permitted, arm_requested=sf.arm_requested, operator_enable=sf.operator_enable,
+            disarm_reason="" if sf.armed else sf.reason, plan_id=sf.plan.plan_id if sf.plan else -1,
+            shots_fired=sf.shots_fired, refusals=dict(sf.refusals))
+        self.node.publish("device/status", st)
 
     def drain(self, timeout_s: float = 0.0) -> bool:
         """Dispatch queued messages; False once the node is stopping."""

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import struct
 import threading
 import time
@@ -60,8 +59,9 @@ def session_command(body: dict, runs_dir: Path, current_out_dir: str = "") -> m.
         seed = int(body.get("seed", 1))
     except (TypeError, ValueError):
         raise ValueError("threshold_um and rate_hz must be numbers, seed an integer") from None
-    if not (math.isfinite(threshold_um) and threshold_um > 0 and math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError("threshold_um and rate_hz must be positive")
+    problem = m.start_problem(scenario, threshold_um, rate_hz, seed)
+    if problem:
+        raise ValueError(f"{problem[0]}: {problem[1]}")
     pattern = str(body.get("pattern") or "").strip()
     if pattern:
         p = Path(pattern).expanduser().resolve()

@@ -177,7 +177,7 @@ def test_late_vision_results_are_stale():
     assert all(v == 0 for k, v in counts.items() if k != il.VISION_STALE)
 
 
-def test_fire_request_carries_conditions_the_device_accepts():
+def test_fire_requests_carry_increasing_shot_ids_and_the_burnt_targets():
     ctrl, loop, _ = make_treat_loop(50.0, toy=ToyConfig(seed=5), n_targets=2)
     fires = []
     orig = ctrl.on_pose
@@ -193,10 +193,11 @@ def test_fire_request_carries_conditions_the_device_accepts():
     assert ctrl.program_done and len(fires) == 2
     f = fires[0]
     assert f.target_id == 0 and f.target_index == 0 and f.shot_id == 1
-    assert il.device_accepts(f.conditions, now_ns=f.stamp_ns) == (True, [])
-    # the device re-checks against its own clock: the same command 50 ms late is refused
-    ok, reasons = il.device_accepts(f.conditions, now_ns=f.stamp_ns + 50 * MS)
-    assert not ok and reasons == [il.VISION_STALE]
+    assert il.evaluate(il.FireConditions(**{**f.conditions, "plan_target_ids": tuple(f.conditions["plan_target_ids"]),
+                                             "burnt_target_ids": tuple(f.conditions["burnt_target_ids"]),
+                                             "beam_mm": tuple(f.conditions["beam_mm"]),
+                                             "avoidance_zones": (), "plane_normal": tuple(f.conditions["plane_normal"])})) == []
+    assert fires[1].shot_id > f.shot_id
     # the second command knows the first target is burnt
     assert fires[1].conditions["burnt_target_ids"] == [0]
 

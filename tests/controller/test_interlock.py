@@ -66,8 +66,7 @@ def test_each_condition_alone_refuses_and_is_counted(reason):
     d = lock.check(c)
     assert lock.counts[reason] == 2
     assert all(v == 0 for k, v in lock.counts.items() if k != reason)
-    ok, reasons = il.device_accepts(il.conditions_to_dict(c))  # the device refuses the same
-    assert not ok and reasons == [reason]
+    assert il.evaluate(c) == [reason]
 
 
 def test_boundaries():
@@ -99,34 +98,8 @@ def test_several_reasons_at_once_each_counted():
     assert lock.counts[il.BEAM_INVALID] == lock.counts[il.NOT_TREATING] == lock.counts[il.OPERATOR_ENABLE_RELEASED] == 1
 
 
-def test_dict_round_trip():
+def test_conditions_record_holds_plain_types():
     c = good()
     d = il.conditions_to_dict(c)
-    assert il.conditions_from_dict(d) == c
-    assert il.from_dict(d) == c and c.to_dict() == d
-    assert il.device_accepts(d) == (True, [])
-
-
-def test_device_rechecks_staleness_on_its_own_clock():
-    d = il.conditions_to_dict(good())
-    assert il.device_accepts(d, now_ns=NOW + 20_000_000) == (True, [])
-    assert il.device_accepts(d, now_ns=NOW + 30_000_000) == (False, [il.VISION_STALE])
-
-
-@pytest.mark.parametrize("mutate", [
-    lambda d: d.pop("beam_valid"),
-    lambda d: d.update(beam_valid="yes"),
-    lambda d: d.update(beam_mm=[1.0, 2.0]),
-    lambda d: d.update(target_id=7.5),
-    lambda d: d.update(avoidance_zones=[[[0, 0, 0], float("nan")]]),
-    lambda d: d.update(extra_field=1),
-])
-def test_device_refuses_malformed_conditions(mutate):
-    d = il.conditions_to_dict(good())
-    mutate(d)
-    ok, reasons = il.device_accepts(d)
-    assert not ok and len(reasons) == 1 and reasons[0].startswith(il.MALFORMED_CONDITIONS)
-
-
-def test_device_refuses_non_dict():
-    assert il.device_accepts(None)[0] is False
+    assert c.to_dict() == d and d["target_id"] == c.target_id
+    assert all(isinstance(v, (int, float, bool, str, list, type(None))) for v in d.values())

@@ -75,7 +75,7 @@ def test_burns_carry_the_estimate_then_the_score():
         model.on_message(msg)
     assert model.progress() == (0, 3)
     assert model.current_target().target_id == 0 and model.beam_error_um() == 42.0 and model.d_tip_mm() == 1.25
-    model.on_message(make(m.LaserFire, stamp_ns=30, target_id=0, beam_error_um=38.5, conditions={}))
+    model.on_message(make(m.LaserFire, stamp_ns=30, shot_id=1, target_id=0, beam_error_um=38.5))
     model.on_message(make(m.LaserEvent, stamp_ns=31, target_id=0, fired=True, burn_id=0, pulse_ns=1, refusals=[]))
     model.on_message(make(m.LaserEvent, stamp_ns=32, target_id=1, fired=False, burn_id=-1, pulse_ns=0,
                             refusals=["pulse_in_progress"]))
@@ -115,7 +115,7 @@ def test_the_eye_moves_the_overlay():
     model = MonitorModel()
     for msg in (calibration(), plan(), ctrl(0, [], beam=(-0.5, 0.0, 0.0))):
         model.on_message(msg)
-    model.on_message(make(m.LaserFire, stamp_ns=30, target_id=0, beam_error_um=10.0, conditions={}))
+    model.on_message(make(m.LaserFire, stamp_ns=30, shot_id=1, target_id=0, beam_error_um=10.0))
     model.on_message(make(m.LaserEvent, stamp_ns=31, target_id=0, fired=True, burn_id=0, pulse_ns=1, refusals=[]))
     T = np.eye(4)
     T[:3, 3] = (0.2, 0.0, 0.0)   # the eye moved 0.2 mm along x since the plan

@@ -31,10 +31,10 @@ class Watch:
     def __init__(self, session):
         self.lock = threading.Lock()
         self.states: list[m.SessionState] = []
-        self.enables: list[tuple[float, m.DeviceEnable]] = []
+        self.permits: list[tuple[float, m.SessionPermit]] = []
         self.devices: list[tuple[float, m.DeviceStatus]] = []
         self.subs = [session.declare_subscriber(K.key("session/state"), self._cb(m.SessionState, self.states, False)),
-                     session.declare_subscriber(K.key("device/cmd/enable"), self._cb(m.DeviceEnable, self.enables, True)),
+                     session.declare_subscriber(K.key("device/cmd/permit"), self._cb(m.SessionPermit, self.permits, True)),
                      session.declare_subscriber(K.key("device/status"), self._cb(m.DeviceStatus, self.devices, True))]
 
     def _cb(self, cls, store, stamped):
@@ -93,11 +93,12 @@ def test_abort_from_phase_disables_the_laser_first(rig, phase):
     cmd("abort")
     assert watch.wait(lambda: watch.phase(out) == "aborted", 30), f"not aborted: {watch.phase(out)}"
     with watch.lock:
-        mine = [e for t, e in watch.enables if t >= t_abort and e.source.startswith("orchestrator")]
-    # the orchestrator's first word after the abort is a disable, and it never re-arms
-    assert mine, "no enable command from the orchestrator after the abort"
-    assert not mine[0].enabled and not mine[0].laser_armed, mine[0]
-    assert all(not e.laser_armed for e in mine), mine
+        mine = [e for t, e in watch.permits if t >= t_abort]
+    # the orchestrator withdraws the permit (at most a renewal already in flight before it), and never
+    # permits again
+    withdrawn = [i for i, e in enumerate(mine) if not e.permitted]
+    assert withdrawn, f"no permit withdrawal after the abort: {mine}"
+    assert withdrawn[0] <= 1 and all(not e.permitted for e in mine[withdrawn[0]:]), mine
     # the device goes disarmed and stays so, whatever a controller still in flight asks for
     assert watch.wait(lambda: any(t > t_abort and not d.laser_armed for t, d in list(watch.devices)), 10)
     time.sleep(1.5)

@@ -21,7 +21,8 @@ def _recording(path, n_poses=100, restart_at=None):
         # right before left, and both after the next poses: the pairing and the reorder buffer handle it
         items.append((t * 1e-3 + 2.5e-3, "device/camera/right", frame(t * MS, j, "right").encode()))
         items.append((t * 1e-3 + 2.6e-3, "device/camera/left", frame(t * MS, j, "left").encode()))
-    ev = m.LaserEvent(stamp_ns=50 * MS + 500, target_id=3, fired=True, burn_id=0, pulse_ns=20 * MS, refusals=[])
+    ev = m.LaserEvent(stamp_ns=50 * MS + 500, shot_id=1, target_id=3, fired=True, burn_id=0, pulse_ns=20 * MS,
+                      refusals=[], check_error_um=5.0)
     items.append((0.0505, "device/laser/event", ev.encode()))
     items.append((0.01, "session/state", state("treat").encode()))      # not a device key: not played
     items.append((0.02, "vision/heartbeat", heartbeat().encode()))
@@ -60,7 +61,7 @@ def test_plays_recorded_poses_in_order(tmp_path):
     assert [e.target_id for e in got["events"]] == [3]
     assert d.stamp_ns == 120 * MS and d.finished
     # commands cannot move a recording; they are acknowledged and counted
-    fire = m.LaserFire(stamp_ns=0, target_id=1, beam_error_um=0.0, conditions={})
+    fire = m.LaserFire(stamp_ns=0, shot_id=1, target_id=1, beam_error_um=0.0)
     assert d.write(Commands(goal=None, fire=[fire])) is Result.OK
     st = d.status("realtime")
     assert st.driver == "replay" and not st.enabled and not st.laser_armed and "end of recording" in st.detail

@@ -36,8 +36,13 @@ class MicronHardware:
     def send_goal(self, tip_mm, rcm_mm, offset_mm) -> None:
         raise NotConnected("not connected: MicronHardware.send_goal is not written yet")
 
-    def set_enabled(self, enabled: bool, laser_armed: bool) -> None:
+    def set_enabled(self, enabled: bool) -> None:
         raise NotConnected("not connected: MicronHardware.set_enabled is not written yet")
+
+    def set_laser_armed(self, armed: bool) -> None:
+        """The laser's hardware enable: wire it so that it also drops on its own when the host goes
+        quiet (the device node disarms within its leases, the hardware should not need it)."""
+        raise NotConnected("not connected: MicronHardware.set_laser_armed is not written yet")
 
     def fire(self, target_id: int) -> None:
         raise NotConnected("not connected: MicronHardware.fire is not written yet")
@@ -80,11 +85,14 @@ class MicronDriver(Driver):
 
     def write(self, commands: Commands) -> Result:
         self.require_active()
+        if commands.laser_armed is not None:
+            self.hw.set_laser_armed(commands.laser_armed)
+            self.laser_armed = commands.laser_armed
         if commands.enable is not None:
-            self.hw.set_enabled(commands.enable.enabled, commands.enable.laser_armed)
-            self.enabled, self.laser_armed = commands.enable.enabled, commands.enable.laser_armed
+            self.hw.set_enabled(commands.enable.enabled)
+            self.enabled = commands.enable.enabled
         if commands.goal is not None and not commands.goal.hold:
             self.hw.send_goal(commands.goal.tip_mm, commands.goal.rcm_mm, commands.goal.offset_mm)
-        for fire in commands.fire:
+        for fire, _ in commands.fire:
             self.hw.fire(fire.target_id)
         return Result.OK
