@@ -16,9 +16,18 @@ Modules: params (scenario YAML -> dataclasses), geometry, streams (named seeded 
 eye, hand (tremor, drift, manual operator), manipulator, asap, cameras, texture, render, laser,
 world; scripts: snapshot, bench, manual_trial.
 """
-from .params import SimParams, load_scenario, load_sim_params, sim_params
-from .render import PostopMapping
-from .world import BurnTruth, StepOutput, Truth, World
+# Imported on first use (PEP 562): `micron` registers the sim verbs at every start, and the world pulls
+# in SciPy and OpenCV, which a verb that only checks its arguments should not wait for.
+_LAZY = {"SimParams": "params", "load_scenario": "params", "load_sim_params": "params", "sim_params": "params",
+         "PostopMapping": "render", "BurnTruth": "world", "StepOutput": "world", "Truth": "world", "World": "world"}
+
+
+def __getattr__(name: str):
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = ["World", "StepOutput", "Truth", "BurnTruth", "PostopMapping", "SimParams",
            "load_scenario", "load_sim_params", "sim_params"]

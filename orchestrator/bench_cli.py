@@ -6,7 +6,6 @@ import json
 import time
 from pathlib import Path
 
-from orchestrator import report
 from orchestrator.session_cli import add_session_args, run_session
 
 # (scenario, threshold_um, rate_hz): the paper's Table I settings with a fixed surface
@@ -16,6 +15,7 @@ PHANTOM = (("phantom", 100, 1.0),)
 
 
 def _completed(run_dir: Path) -> dict | None:
+    from orchestrator import report
     """A run's result when it completed (session.json says done, result.json validates), else None."""
     try:
         status = json.loads((run_dir / "session.json").read_text()).get("status")
@@ -32,6 +32,7 @@ def _completed(run_dir: Path) -> dict | None:
 
 
 def run_table(args: argparse.Namespace) -> int:
+    from orchestrator import report   # imported here: `micron` registers this verb at every start
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     settings = FIXED_SURFACE + (() if args.no_phantom else PHANTOM)

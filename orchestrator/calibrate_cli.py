@@ -5,14 +5,15 @@ import argparse
 import json
 from pathlib import Path
 
-import numpy as np
-
-from orchestrator import patterns
 from orchestrator.session_cli import add_session_args, run_session
-from services.scoring.calibration_check import TruthWatch, evaluate, tip_detector_error_px
 
 
 def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
+    # imported here: `micron` registers this verb at every start, and these pull in SciPy
+    import numpy as np
+
+    from orchestrator import patterns
+    from services.scoring.calibration_check import TruthWatch, evaluate, tip_detector_error_px
     args.until = "reconstruct"
     args.threshold_um, args.rate_hz, args.pattern = 100.0, 1.0, None
     watch = TruthWatch(None)   # listens while the session runs (run_session opens and closes it)

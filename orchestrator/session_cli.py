@@ -9,7 +9,6 @@ from datetime import datetime
 from pathlib import Path
 
 import protocol
-from orchestrator import report
 from orchestrator.launcher import Launcher
 from orchestrator.watch import collect_heartbeats, wait_for_services
 from protocol import keys as K
@@ -18,6 +17,7 @@ from services import zconfig
 
 def paper_row(scenario: str, threshold_um: float, rate_hz: float):
     """The paper's (mean, std, max µm, time s) for this setting, from the one Table I in report.py."""
+    from orchestrator import report   # SciPy behind it: not for a command line that is refused
     row = report.PAPER_BY_SETTING.get(report.setting_of(
         {"scenario": scenario, "threshold_um": threshold_um, "rate_hz": rate_hz}))
     return None if row is None else (row.mean_um, row.std_um, row.max_um, row.time_s)
@@ -111,8 +111,28 @@ def running_orchestrator(endpoint: str) -> bool:
     return "orchestrator" in collect_heartbeats(endpoint, seconds=1.5, until={"orchestrator"})
 
 
+def bad_args(args: argparse.Namespace) -> str | None:
+    """What is wrong with the session's parameters, in one line, or None: checked before anything starts."""
+    problem = m.start_problem(args.scenario, float(args.threshold_um), float(args.rate_hz), int(args.seed))
+    if problem:
+        return f"--{problem[0].replace('_', '-')}: {problem[1]}"
+    if args.pattern:
+        from orchestrator import patterns
+        try:
+            patterns.load_targets(args.pattern)
+        except patterns.PatternFileError as exc:
+            return f"--pattern: {exc}"
+    if not args.timeout > 0:
+        return f"--timeout: {args.timeout} is not > 0"
+    return None
+
+
 def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]:
     """`watch`: a context (scoring's TruthWatch) that needs the router up; it is entered once it is."""
+    problem = bad_args(args)
+    if problem:
+        print(f"session: {problem}", file=sys.stderr)
+        return 2, None
     out = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         f"%Y%m%d-%H%M%S-{args.scenario}-s{args.seed}")
     out = out.resolve()
