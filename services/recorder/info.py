@@ -38,8 +38,10 @@ def inspect_file(path: str | os.PathLike) -> reading.RecordingInfo:
 
 
 def format_info(info: reading.RecordingInfo) -> str:
-    if info.complete:
-        state = "complete (footer and summary)"
+    if info.corrupt_chunks:
+        state = f"CORRUPT: {len(info.corrupt_chunks)} of {info.chunks} chunks fail their check"
+    elif info.complete:
+        state = "complete (footer and summary, every chunk's CRC checks)"
     else:
         state = f"no footer: read up to the last whole chunk (stopped: {info.stopped_at})"
     ns = info.namespace
@@ -53,6 +55,8 @@ def format_info(info: reading.RecordingInfo) -> str:
         f"Messages:    {info.messages}",
         f"Chunks:      {info.chunks} ({', '.join(info.compression) or '-'})",
     ]
+    for bad in info.corrupt_chunks:
+        lines.append(f"Corrupt:     chunk {bad}")
     if info.library:
         lines.append(f"Writer:      {info.library}")
     if ns:
@@ -71,7 +75,7 @@ def format_info(info: reading.RecordingInfo) -> str:
 def as_dict(info: reading.RecordingInfo) -> dict[str, Any]:
     return {
         "path": info.path, "size_bytes": info.size_bytes, "complete": info.complete,
-        "stopped_at": info.stopped_at, "duration_s": info.duration_s, "start_ns": info.start_ns,
+        "stopped_at": info.stopped_at, "corrupt_chunks": info.corrupt_chunks, "duration_s": info.duration_s, "start_ns": info.start_ns,
         "end_ns": info.end_ns, "messages": info.messages, "chunks": info.chunks,
         "compression": info.compression, "library": info.library, "metadata": info.metadata,
         "keys": {t: {"count": c.messages, "rate_hz": rate_hz(info, c), "schema": c.schema,

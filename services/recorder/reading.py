@@ -63,6 +63,7 @@ class RecordingInfo:
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
     library: str = ""
     stopped_at: str = ""            # why a streamed read stopped early (a cut-short file)
+    corrupt_chunks: list[str] = field(default_factory=list)   # "#i at offset o: why", complete files
 
     @property
     def duration_s(self) -> float:
@@ -198,6 +199,7 @@ def info(path: str | os.PathLike) -> RecordingInfo:
                                                             st.channel_message_counts.get(cid, 0))
                 out.metadata = {m.name: dict(m.metadata) for m in reader.iter_metadata()}
                 out.library = reader.get_header().library
+                out.corrupt_chunks = corrupt_chunks(f, summary.chunk_indexes)
                 return out
     scan = StreamScan(path)
     schemas: dict[int, str] = {}
@@ -227,6 +229,22 @@ def info(path: str | os.PathLike) -> RecordingInfo:
     out.library = scan.library
     out.stopped_at = scan.stopped_at or "no footer"
     return out
+
+
+def corrupt_chunks(f, chunk_indexes) -> list[str]:
+    """Each chunk the summary lists, read at its offset and checked against its CRC (an intact footer
+    says nothing about the bytes in between)."""
+    bad = []
+    for i, ci in enumerate(sorted(chunk_indexes, key=lambda c: c.chunk_start_offset)):
+        try:
+            f.seek(ci.chunk_start_offset)
+            rec = next(StreamReader(f, skip_magic=True, emit_chunks=True).records)
+            if not isinstance(rec, Chunk):
+                raise ValueError(f"a {type(rec).__name__} record where the index puts a chunk")
+            breakup_chunk(rec, validate_crc=True)
+        except Exception as exc:   # CRC, decompression, framing: each says the chunk is unusable
+            bad.append(f"#{i} at offset {ci.chunk_start_offset}: {type(exc).__name__}: {exc}"[:300])
+    return bad
 
 
 def head_metadata(path: str | os.PathLike) -> dict[str, dict[str, str]]:

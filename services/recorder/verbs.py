@@ -9,7 +9,8 @@ import threading
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    """Duration, start, end, size, and per key the count, rate and schema of a recording."""
+    """Duration, start, end, size, and per key the count, rate and schema of a recording; exit 1 when a
+    chunk fails its CRC (each named), 2 when the file cannot be read."""
     from services.recorder import info
 
     try:
@@ -21,11 +22,16 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(f"inspect: cannot read {args.file}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     print(info.format_json(data) if args.json else info.format_info(data))
+    if data.corrupt_chunks:
+        print(f"inspect: {args.file}: {len(data.corrupt_chunks)} corrupt chunk(s): "
+              + "; ".join(data.corrupt_chunks), file=sys.stderr)
+        return 1
     return 0
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    """Republish a recording on Zenoh with its recorded timing (scaled by 1/rate)."""
+    """Republish a recording on Zenoh with its recorded timing (scaled by 1/rate), into its own namespace
+    (`<recorded>-replay`) unless --ns or --live says otherwise; command keys never reach a live device."""
     from services import zconfig
     from services.recorder.keyexpr import KeyExprError
     from services.recorder.player import Player
@@ -33,12 +39,19 @@ def cmd_replay(args: argparse.Namespace) -> int:
     if not os.path.isfile(args.file):
         print(f"replay: no such file {args.file}", file=sys.stderr)
         return 2
+    if args.live and args.ns:
+        print("replay: --live and --ns are exclusive", file=sys.stderr)
+        return 2
     try:
         player = Player(args.file, rate=args.rate, keys=args.keys, start_offset_s=args.start_offset,
                         loop=args.loop, ns=args.ns, commands=args.commands)
     except (ValueError, KeyExprError) as exc:
         print(f"replay: {exc}", file=sys.stderr)
         return 2
+    if not args.live and not args.ns:
+        # its own namespace by default: a live rig (and its recorder) on this router never hears it
+        player.target_ns = f"{player.recorded_ns}-replay"
+    target_ns = player.target_ns or player.recorded_ns
     topics = player.topics()
     if not topics:
         print("replay: no recorded key matches " + ", ".join(args.keys or ["**"]), file=sys.stderr)
@@ -47,6 +60,13 @@ def cmd_replay(args: argparse.Namespace) -> int:
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
     session = zconfig.open_client(args.endpoint)
+    if args.commands:
+        live = live_device(session, target_ns)
+        if live:
+            session.close()
+            print(f"replay: a device answers in namespace {target_ns} ({live}): commands are never replayed "
+                  "to a live device; replay elsewhere (--ns) or without --commands", file=sys.stderr)
+            return 2
     # declared up front: a first put should not pay for a declaration and arrive late
     publishers = {player.key_for(t): session.declare_publisher(player.key_for(t)) for t in topics}
 
@@ -57,7 +77,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
         pub.put(payload)
 
     if not args.quiet:
-        print(f"replay: {args.file}: {len(topics)} keys, {player.info.duration_s:.3f} s recorded, "
+        print(f"replay: {args.file}: {len(topics)} keys into {target_ns}, {player.info.duration_s:.3f} s recorded, "
               f"rate {args.rate:g}{', looping' if args.loop else ''}", flush=True)
     try:
         stats = player.play(publish, stop=stop)
@@ -69,6 +89,20 @@ def cmd_replay(args: argparse.Namespace) -> int:
         print(f"replay: published {stats.published} messages on {len(stats.by_key)} keys, "
               f"max lateness {stats.max_late_s * 1e3:.1f} ms{' (stopped)' if stop.is_set() else ''}", flush=True)
     return 0
+
+
+def live_device(session, ns: str, listen_s: float = 1.5) -> str:
+    """What shows a device alive in `ns` (its status or the device node's heartbeat), '' if nothing does."""
+    import time
+    heard: list[str] = []
+    subs = [session.declare_subscriber(f"{ns}/{rel}", lambda s, rel=rel: heard.append(rel))
+            for rel in ("device/status", "hardware_sim/heartbeat")]
+    deadline = time.monotonic() + listen_s
+    while not heard and time.monotonic() < deadline:
+        time.sleep(0.05)
+    for sub in subs:
+        sub.undeclare()
+    return heard[0] if heard else ""
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -87,9 +121,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                    help="skip the first S seconds of the recording")
     r.add_argument("--commands", action="store_true",
-                   help="also replay command keys (**/cmd/**: goals, laser fire, enable, resets); "
-                        "left out by default, they would drive a live rig")
-    r.add_argument("--ns", default=None, help="publish under this namespace instead of the recorded one")
+                   help="also replay command keys (**/cmd/**: goals, laser fire, arming, resets); "
+                        "left out by default, and refused when a device answers in the target namespace")
+    r.add_argument("--ns", default=None, help="publish under this namespace (default: the recorded one + '-replay')")
+    r.add_argument("--live", action="store_true", help="publish under the recorded namespace itself (a monitor "
+                   "watching it sees the replay); commands stay out while a device is there")
     r.add_argument("--endpoint", default=os.environ.get("MICRON_ZENOH_CONNECT", "tcp/127.0.0.1:7447"))
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_replay)

@@ -59,3 +59,22 @@ def test_inspect_refuses_what_is_not_a_recording(tmp_path, capsys):
     bad.write_bytes(b"not an mcap file at all")
     assert cli.main(["inspect", str(bad)]) == 2
     assert cli.main(["inspect", str(tmp_path / "missing.mcap")]) == 2
+
+
+def test_inspect_names_corrupt_chunks_of_a_file_with_its_footer(tmp_path, capsys):
+    path = _small(tmp_path / "good.mcap")
+    from mcap.reader import make_reader
+    with open(path, "rb") as f:
+        chunks = sorted(make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset)
+    assert len(chunks) >= 3
+    target = chunks[1]
+    data = bytearray(path.read_bytes())
+    middle = target.chunk_start_offset + target.chunk_length // 2
+    data[middle:middle + 8] = bytes(b ^ 0xFF for b in data[middle:middle + 8])   # footer and summary untouched
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(bytes(data))
+    assert cli.main(["inspect", str(bad)]) == 1
+    captured = capsys.readouterr()
+    assert "CORRUPT: 1 of" in captured.out and f"#1 at offset {target.chunk_start_offset}" in captured.err
+    assert cli.main(["inspect", str(path)]) == 0     # the intact file still passes
+    assert "every chunk's CRC checks" in capsys.readouterr().out

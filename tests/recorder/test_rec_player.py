@@ -111,7 +111,7 @@ def test_replay_through_a_router_keeps_the_timing(endpoint, launch, tmp_path):
                                        lambda x: arrivals.append((time.monotonic(), x.payload.to_bytes())))
             time.sleep(0.3)  # the subscription reaches the router
             out = subprocess.run(_micron() + ["replay", str(path), "--rate", str(rate), "--keys", "device/**",
-                                              "--endpoint", endpoint], capture_output=True, text=True,
+                                              "--live", "--endpoint", endpoint], capture_output=True, text=True,
                                  timeout=60, cwd=ROOT, env=dict(os.environ))
             assert out.returncode == 0, out.stderr
             deadline = time.monotonic() + 5
@@ -144,7 +144,7 @@ def test_offset_skips_chunks_and_a_cut_file_plays_its_whole_chunks(tmp_path):
 def test_command_keys_are_left_out_unless_asked(tmp_path):
     from protocol import messages as m
     goal = m.Goal(stamp_ns=1, tip_mm=[0, 0, 0], rcm_mm=[0, 0, 5], offset_mm=[0, 0, 54], hold=False, commands=0).encode()
-    fire = m.LaserFire(stamp_ns=2, target_id=1, beam_error_um=3.0, conditions={}).encode()
+    fire = m.LaserFire(stamp_ns=2, shot_id=1, target_id=1, beam_error_um=3.0).encode()
     path = write_timed(tmp_path / "cmd.mcap", [(0.0, "device/cmd/goal", goal), (0.001, "device/cmd/laser", fire),
                                                (0.002, "session/cmd", b"x"), (0.003, "device/asap/pose",
                                                                                  pose(3).encode())])
@@ -152,3 +152,45 @@ def test_command_keys_are_left_out_unless_asked(tmp_path):
     assert len(list(Player(path, commands=True).schedule())) == 4
     assert [s.key for s in Player(path, keys=["device/**"], commands=True).schedule()] == \
         [key("device/cmd/goal"), key("device/cmd/laser"), key("device/asap/pose")]
+
+
+def test_replay_goes_to_its_own_namespace_and_keeps_commands_from_a_live_device(endpoint, launch, tmp_path):
+    from protocol import messages as m
+    goal = m.Goal(stamp_ns=1, tip_mm=[0, 0, 0], rcm_mm=[0, 0, 5], offset_mm=[0, 0, 54], hold=False, commands=0)
+    path = write_timed(tmp_path / "rec.mcap", [(0.0, "device/asap/pose", pose(0).encode()),
+                                                (0.01, "device/cmd/goal", goal.encode())])
+    launch(only=[])   # the router alone
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"client"')
+    conf.insert_json5("connect/endpoints", f'["{endpoint}"]')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    with zenoh.open(conf) as s:
+        heard: list[str] = []
+        sub = s.declare_subscriber("**", lambda x: heard.append(str(x.key_expr)))
+        time.sleep(0.3)
+        out = subprocess.run(_micron() + ["replay", str(path), "--endpoint", endpoint], capture_output=True,
+                             text=True, timeout=60, cwd=ROOT, env=dict(os.environ))
+        assert out.returncode == 0, out.stderr
+        time.sleep(0.3)
+        assert heard == [f"{NS}-replay/device/asap/pose"], heard      # not the live namespace, no command
+        # a device that answers in the target namespace: commands are refused, nothing published
+        hb = s.declare_publisher(f"{NS}/hardware_sim/heartbeat")
+        stop = threading.Event()
+
+        def beating():
+            while not stop.is_set():
+                hb.put(heartbeat("hardware_sim").encode())
+                time.sleep(0.1)
+
+        beat = threading.Thread(target=beating)
+        beat.start()
+        heard.clear()
+        try:
+            out = subprocess.run(_micron() + ["replay", str(path), "--live", "--commands", "--endpoint", endpoint],
+                                 capture_output=True, text=True, timeout=60, cwd=ROOT, env=dict(os.environ))
+        finally:
+            stop.set()
+            beat.join()
+        assert out.returncode == 2 and "never replayed to a live device" in out.stderr, out.stderr
+        assert not [k for k in heard if "/cmd/" in k or k.endswith("asap/pose")], heard
+        sub.undeclare()
