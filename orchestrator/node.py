@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
+import zenoh
 from scipy.spatial.transform import Rotation
 
 import protocol
@@ -21,6 +22,7 @@ from orchestrator import motion, patterns
 from orchestrator.errors import OrchestratorError, ResultError
 from orchestrator.phases import PhaseMachine
 from orchestrator.report import default_versions, validate_result
+from orchestrator.supervision import Supervisor
 from protocol import messages as m
 from services.node import Node, serve
 
@@ -31,6 +33,14 @@ PERMIT_RENEW_S = 0.1
 
 class Aborted(Exception):
     pass
+
+
+class _Token:
+    """A liveliness change, queued to the main thread like a message."""
+    __slots__ = ("service", "present")
+
+    def __init__(self, service: str, present: bool):
+        self.service, self.present = service, present
 
 
 class SessionError(OrchestratorError):
@@ -77,7 +87,29 @@ class Orchestrator:
         self.grant_wall = 0.0
         self.grant_stamp = 0
         self.heartbeats: dict[str, float] = {}
-        node.subscribe("*/heartbeat", lambda hb: self.heartbeats.__setitem__(hb.service, time.monotonic()))
+        self.sup = Supervisor()
+        node.subscribe("*/heartbeat", self.on_heartbeat)
+        node.subscribe("recorder/status", lambda st: self.sup.recorder_status(st.stats))
+        prefix = node.key("alive/")
+        node._declared.append(node.session.liveliness().declare_subscriber(
+            node.key("alive/*"), lambda s: node.inbox.put((str(s.key_expr), _Token(
+                str(s.key_expr)[len(prefix):], s.kind == zenoh.SampleKind.PUT), self.on_token)), history=True))
+
+    def on_heartbeat(self, hb: m.Heartbeat) -> None:
+        now = time.monotonic()
+        self.heartbeats[hb.service] = now
+        self.sup.heartbeat(hb.service, now)
+
+    def on_token(self, tok: _Token) -> None:
+        self.sup.token(tok.service, tok.present)
+        if not tok.present:
+            log.info("orchestrator: %s withdrew its liveliness", tok.service)
+
+    def supervise(self) -> None:
+        """Abort the session (laser first) when a service it rests on is gone or the recorder fails."""
+        problem = self.sup.problem(time.monotonic())
+        if problem:
+            raise SessionError(f"supervision: {problem}")
 
     def on_pose(self, pose: m.AsapPose) -> None:
         self.pose = pose
@@ -153,6 +185,7 @@ class Orchestrator:
             item = self.node.next_event(0.05)
             if item is not None:
                 self.node.dispatch(item)
+            self.supervise()
             self.renew_permit()
             if time.monotonic() - self.last_state_wall > 0.5:
                 self.publish_state()
@@ -167,13 +200,17 @@ class Orchestrator:
         self.laser.clear()
         self.phases = PhaseMachine()
         out = Path(cmd.out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        for stale in ("result.json", "session.json", "score.json"):
-            (out / stale).unlink(missing_ok=True)
         report: dict = {"scenario": cmd.scenario, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
                         "rate_hz": cmd.rate_hz, "versions": default_versions()}
+        how = self.cfg["scenarios"].get(cmd.scenario, {"tracking": False})
         try:
+            out.mkdir(parents=True, exist_ok=True)
+            for stale in ("result.json", "session.json", "score.json"):
+                (out / stale).unlink(missing_ok=True)
             self.transition("start")
+            missing = self.sup.start(bool(how.get("tracking")), time.monotonic())
+            if missing:
+                raise SessionError(f"supervision: not running: {', '.join(missing)}")
             self.reset_world(cmd)
             report["calibration"] = self.calibrate(out)
             report["plane"] = self.reconstruct()
@@ -194,9 +231,15 @@ class Orchestrator:
             while self.phases.phase not in ("done", "aborted"):
                 self.phases.handle("complete")  # the phases asked for are done; the rest are skipped
             code = "done"
-        except (Aborted, SessionError, OrchestratorError, protocol.DecodeError) as exc:
+        except Exception as exc:   # whatever failed (a bug included), the session ends disarmed and aborted
             self.disable_laser(str(exc))
-            self.send_program("stop")
+            if not isinstance(exc, (Aborted, SessionError, OrchestratorError, protocol.DecodeError)):
+                log.exception("orchestrator: the session failed")
+                exc = SessionError(f"{type(exc).__name__}: {exc}")
+            try:
+                self.send_program("stop")
+            except Exception:
+                log.exception("orchestrator: the stop program was not sent")
             self.detail = str(exc)
             log.warning("orchestrator: session aborted: %s", exc)
             if self.phases.can("abort"):
@@ -205,11 +248,19 @@ class Orchestrator:
             code = "aborted"
         if self.grant is not None:
             self.disable_laser(f"session {code}")
+        self.sup.stop()
         report["status"] = code
         report.setdefault("summary", {})
-        (out / "session.json").write_text(json.dumps(report, indent=2, default=float))
-        if code == "aborted" and not (out / "result.json").exists():
-            (out / "result.json").write_text(json.dumps(report, indent=2, default=float))
+        report.setdefault("device_refusals", self.device_refusals())
+        try:
+            (out / "session.json").write_text(json.dumps(report, indent=2, default=float))
+            if code == "aborted" and not (out / "result.json").exists():
+                (out / "result.json").write_text(json.dumps(report, indent=2, default=float))
+        except OSError as exc:   # the phase still ends; the reason goes out on session/state
+            log.error("orchestrator: cannot write the session's files in %s: %s", out, exc)
+            self.detail = f"{self.detail}; result not written: {exc}" if self.detail else f"result not written: {exc}"
+            if self.phases.can("abort"):
+                self.phases.handle("abort", str(exc))
         self.publish_state()
 
     def transition(self, event: str) -> None:

@@ -8,6 +8,8 @@ import time
 from datetime import datetime
 from pathlib import Path
 
+import zenoh
+
 import protocol
 from orchestrator.launcher import Launcher
 from orchestrator.watch import collect_heartbeats, wait_for_services
@@ -50,6 +52,7 @@ class SessionRun:
         self.state: m.SessionState | None = None
         self.last_line = ""
         self.out_dir = ""    # ours, once start is sent: only our session's progress is printed
+        self.orchestrator_lost = False   # its liveliness token went away (the process or its link died)
 
     def on_state(self, sample) -> None:
         try:
@@ -71,6 +74,9 @@ class SessionRun:
     def run(self, cmd: m.SessionCommand, timeout_s: float) -> str:
         with zconfig.open_client(self.endpoint) as s:
             sub = s.declare_subscriber(K.key("session/state"), self.on_state)
+            alive = s.liveliness().declare_subscriber(
+                K.key("alive/orchestrator"),
+                lambda x: setattr(self, "orchestrator_lost", x.kind == zenoh.SampleKind.DELETE), history=True)
             try:
                 # Another client's session running here: say so instead of following it (and, on
                 # a timeout, aborting it).
@@ -90,6 +96,8 @@ class SessionRun:
                             seen_running = True
                         if seen_running and st.phase in ("done", "aborted"):
                             return st.phase
+                    if seen_running and self.orchestrator_lost:
+                        return "orchestrator_lost"
                     elif (st is not None and not seen_running and st.phase not in IDLE_PHASES
                           and st.detail.startswith("start refused")):
                         return "busy"   # another client's start got there first
@@ -101,6 +109,7 @@ class SessionRun:
                 return "timeout"
             finally:
                 sub.undeclare()
+                alive.undeclare()
 
 
 def running_orchestrator(endpoint: str) -> bool:
@@ -175,6 +184,22 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
               f"{st.out_dir}); nothing was started: wait for it to end, or abort it", file=sys.stderr)
         return 2, None
     result_path = out / "result.json"
+    if phase == "orchestrator_lost":
+        # its link may be what died, not the process: give it the time to write its own result
+        deadline = time.monotonic() + 3.0
+        while not result_path.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    if phase == "orchestrator_lost" and not result_path.exists():
+        # nobody else can say it: the session ended with its orchestrator (the device disarmed on its
+        # own when the permit lapsed)
+        st = run.state
+        result_path.write_text(json.dumps({
+            "status": "aborted", "aborted": "the orchestrator is gone (its liveliness token was withdrawn)",
+            "scenario": args.scenario, "seed": args.seed, "threshold_um": args.threshold_um, "rate_hz": args.rate_hz,
+            "last_state": {"phase": st.phase, "planned": st.planned, "burnt": st.burnt} if st else None,
+            "summary": {}}, indent=2))
+    if phase == "orchestrator_lost":
+        phase = "aborted"
     result = json.loads(result_path.read_text()) if result_path.exists() else None
     if result is not None:
         result.setdefault("wall_s", wall)

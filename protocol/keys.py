@@ -84,6 +84,9 @@ KEYS: tuple[KeySpec, ...] = (
             "post-operative image of the surface, burns only"),
     KeySpec("scoring/result", m.Score, "scoring", "orchestrator, monitors, CLI", "per session",
             "errors from truth and from the post-operative image"),
+    KeySpec("alive/*", m.Heartbeat, "every service", "orchestrator, CLI", "liveliness token",
+            "the service's process and link are up (liveliness, no payload; gone at once when either dies)",
+            kind="liveliness"),
     KeySpec("lockstep/*", m.Heartbeat, "controller, vision, tracker", "device", "liveliness token",
             "presence of a lockstep participant (liveliness, no payload)", kind="liveliness"),
 )

@@ -52,6 +52,8 @@ class Node:
         self._heartbeat_s = heartbeat_s
         self._signalled = False
         self.session = zconfig.open_client(connect)
+        # withdrawn by Zenoh the moment this process or its link dies: what supervision watches
+        self.liveliness_token(f"alive/{name}")
         self._hb_thread = threading.Thread(target=self._heartbeat_loop, name=f"{name}-heartbeat", daemon=True)
 
     # ------------------------------------------------------------ declarations

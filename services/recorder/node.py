@@ -8,7 +8,9 @@ The subscription is raw (`<ns>/**`): samples are not decoded, only queued with t
 open and close session files. Keys the filter refuses are dropped on the zenoh thread, before the
 queue. Environment (for `micron up` / compose): MICRON_RECORD_OUT, MICRON_RECORD_KEYS and
 MICRON_RECORD_EXCLUDE (comma-separated key expressions), MICRON_RECORD_SKIP_LIVENESS=1,
-MICRON_RECORD_COMPRESSION.
+MICRON_RECORD_COMPRESSION. A failed write (a full disk) is counted and published at once on
+`recorder/status` (stats.write_errors, stats.error): the orchestrator aborts the session on it.
+MICRON_RECORD_FAIL_WHEN=PATH injects that fault while PATH exists (fault tests).
 """
 from __future__ import annotations
 
@@ -69,7 +71,18 @@ def main(argv: list[str]) -> int:
     node = Node("recorder")
     core = Recorder(node.ns, out=args.out, include=args.keys, exclude=args.exclude,
                     skip_liveness=args.skip_liveness, chunk_size=args.chunk_size, compression=args.compression,
-                    flush_interval_s=args.flush_interval, default_dir=args.default_dir, on_reject=node.reject)
+                    flush_interval_s=args.flush_interval, default_dir=args.default_dir, on_reject=node.reject,
+                    fail_when=os.environ.get("MICRON_RECORD_FAIL_WHEN") or None)
+    reported = [0]
+
+    def on_write_error(why: str) -> None:
+        node.last_error = why
+        if core.write_errors == 1 or time.monotonic() - reported[0] > STATS_EVERY_S:
+            reported[0] = time.monotonic()
+            publish_stats()
+            node.beat()   # now, not at the next heartbeat
+
+    core.on_write_error = on_write_error
     refused = [0]
     lock = threading.Lock()
     last_stats = [0.0]

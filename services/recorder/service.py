@@ -11,6 +11,7 @@ Two modes:
 from __future__ import annotations
 
 import datetime as dt
+import errno
 import logging
 import time
 from pathlib import Path
@@ -45,7 +46,8 @@ class Recorder:
                  exclude: Iterable[str] | None = None, skip_liveness: bool = False,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  flush_interval_s: float | None = 1.0, default_dir: str | Path = "runs",
-                 on_reject: Callable[[str, Exception], None] | None = None):
+                 on_reject: Callable[[str, Exception], None] | None = None,
+                 on_write_error: Callable[[str], None] | None = None, fail_when: str | Path | None = None):
         self.ns = ns.strip("/")
         self.state_key = f"{self.ns}/{STATE_KEY}"
         self.out = Path(out) if out else None
@@ -65,6 +67,10 @@ class Recorder:
         self.bytes = 0
         self.idle = 0              # arrived while no file was open
         self.skipped = 0           # refused by the key filter
+        self.write_errors = 0      # writes that failed (a full disk): the orchestrator aborts on them
+        self.on_write_error = on_write_error or (lambda why: None)
+        # fault injection: while this file exists every write fails as on a full disk
+        self.fail_when = Path(fail_when) if fail_when else None
         if self.out is not None:
             self._open(self.out)
 
@@ -80,7 +86,13 @@ class Recorder:
         if self.rec is None:
             return
         rec, self.rec, self.session_dir = self.rec, None, None
-        rec.close()
+        try:
+            rec.close()
+        except OSError as exc:
+            self.write_errors += 1
+            self.error = f"closing {rec.path} failed: {exc}"
+            log.error("recorder: %s", self.error)
+            return
         log.info("recorder: closed %s (%d messages, %.1f MB of payload, %.1f MB on disk)", rec.path,
                  rec.stats.messages, rec.stats.bytes / 1e6, rec.size_bytes / 1e6)
 
@@ -136,16 +148,31 @@ class Recorder:
         elif self.rec is None:
             self.idle += 1
         else:
-            self.rec.write(key, payload, recv_ns)
-            self.messages += 1
-            self.bytes += len(payload)
+            try:
+                if self.fail_when is not None and self.fail_when.exists():
+                    raise OSError(errno.ENOSPC, "No space left on device (injected)")
+                self.rec.write(key, payload, recv_ns)
+                self.messages += 1
+                self.bytes += len(payload)
+            except OSError as exc:
+                self._write_failed(exc)
         if close_after:
             self._close()
+
+    def _write_failed(self, exc: OSError) -> None:
+        self.write_errors += 1
+        self.error = f"write into {self.rec.path if self.rec else '?'} failed: {exc}"
+        if self.write_errors <= 3 or self.write_errors % 1000 == 0:
+            log.error("recorder: %s (%d write errors)", self.error, self.write_errors)
+        self.on_write_error(self.error)
 
     def tick(self) -> None:
         """Close a chunk left open too long by a quiet stream (call when idle)."""
         if self.rec is not None:
-            self.rec.tick(time.time_ns())
+            try:
+                self.rec.tick(time.time_ns())
+            except OSError as exc:
+                self._write_failed(exc)
 
     def close(self) -> None:
         self._close()
@@ -155,4 +182,4 @@ class Recorder:
         return {"messages": self.messages, "bytes": self.bytes, "file": str(rec.path) if rec else "",
                 "file_messages": rec.stats.messages if rec else 0, "file_bytes": rec.size_bytes if rec else 0,
                 "files": len(self.files), "idle": self.idle, "skipped": self.skipped, "phase": self.phase,
-                "error": self.error}
+                "error": self.error, "write_errors": self.write_errors}

@@ -1,0 +1,78 @@
+"""The session's supervision, pure (no zenoh, no clock of its own): is every service it rests on alive?
+
+Two signals per service: its liveliness token (`alive/<name>`, which Zenoh withdraws as soon as the
+process's session closes or its link to the router drops: a SIGKILL is seen in milliseconds) and its
+heartbeat (a hung process keeps its token; its heartbeat stops). Plus the recorder's write errors: a
+recording that cannot be written is a session that loses data.
+
+`problem(now_s)` names the first thing wrong, or returns None; the orchestrator disarms and aborts on it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+DEVICE = "hardware_sim"
+ALWAYS = (DEVICE, "vision", "controller")      # no session without them
+IF_PRESENT = ("recorder",)                       # watched when alive at the start (a rig may run without)
+HEARTBEAT_TIMEOUT_S = 3.0                        # three missed 1 Hz beats: hung
+
+
+@dataclass
+class Supervisor:
+    alive: set[str] = field(default_factory=set)          # liveliness tokens present now
+    beats: dict[str, float] = field(default_factory=dict)  # service -> wall time of its last heartbeat
+    write_errors: int = 0
+    write_error: str = ""
+    watched: tuple[str, ...] = ()
+    lost: dict[str, str] = field(default_factory=dict)     # service -> how it was lost (first time)
+
+    # ------------------------------------------------------------ inputs
+    def token(self, service: str, present: bool) -> None:
+        if present:
+            self.alive.add(service)
+        else:
+            self.alive.discard(service)
+            if service in self.watched and service not in self.lost:
+                self.lost[service] = "its process or its link is gone (liveliness lost)"
+
+    def heartbeat(self, service: str, now_s: float) -> None:
+        self.beats[service] = now_s
+
+    def recorder_status(self, stats: dict) -> None:
+        n = stats.get("write_errors", 0)
+        if isinstance(n, int) and n > self.write_errors:
+            self.write_errors = n
+            self.write_error = str(stats.get("error", ""))[:300]
+
+    # ------------------------------------------------------------ a session
+    def start(self, tracking: bool, now_s: float) -> list[str]:
+        """Begin watching; returns the services it needs that are not alive (the session cannot start)."""
+        want = list(ALWAYS) + [s for s in IF_PRESENT if s in self.alive or self._beating(s, now_s)]
+        if tracking:
+            want.append("tracker")
+        self.watched = tuple(want)
+        self.lost = {}
+        self.errors_at_start = self.write_errors
+        return [s for s in want if s not in self.alive and not self._beating(s, now_s)]
+
+    def track(self, tracking: bool, now_s: float) -> None:
+        """The treatment tracks the eye: the tracker joins the watched set."""
+        if tracking and "tracker" not in self.watched:
+            self.watched = self.watched + ("tracker",)
+
+    def stop(self) -> None:
+        self.watched = ()
+
+    def _beating(self, service: str, now_s: float) -> bool:
+        return now_s - self.beats.get(service, -1e9) < HEARTBEAT_TIMEOUT_S
+
+    def problem(self, now_s: float) -> str | None:
+        for s in self.watched:
+            if s in self.lost:
+                return f"{s}: {self.lost[s]}"
+            if not self._beating(s, now_s):
+                last = self.beats.get(s)
+                return f"{s}: no heartbeat for {now_s - last:.1f} s" if last is not None else f"{s}: never heard"
+        if "recorder" in self.watched and self.write_errors > getattr(self, "errors_at_start", 0):
+            return f"recorder: cannot write the recording ({self.write_error})"
+        return None
