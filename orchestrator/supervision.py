@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 DEVICE = "hardware_sim"
 ALWAYS = (DEVICE, "vision", "controller")      # no session without them
 IF_PRESENT = ("recorder",)                       # watched when alive at the start (a rig may run without)
-HEARTBEAT_TIMEOUT_S = 3.0                        # three missed 1 Hz beats: hung
+HEARTBEAT_TIMEOUT_S = 10.0   # a hung process (its token stays): lenient, a starved 2-core machine delays beats by seconds
 
 
 @dataclass

@@ -1,0 +1,174 @@
+"""What the fault tests share: a rig of real processes, a watch on the device keys, one session with a
+fault injected in its treatment, and the table of what each fault did."""
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import threading
+import time
+from pathlib import Path
+
+import zenoh
+
+import protocol
+from orchestrator import services as svc
+from orchestrator.launcher import Launcher, free_port, micron_argv
+from orchestrator.watch import wait_for_services
+from protocol import keys as K
+from protocol import messages as m
+from services import zconfig
+from services.recorder import reading
+from tests.e2e_helpers import ROOT
+
+RIG = ["hardware_sim", "vision", "tracker", "controller", "orchestrator", "recorder"]
+
+
+class Watch:
+    """What a test needs to time a fault: the latest device stamp, the arming, the laser's events."""
+
+    def __init__(self, session: zenoh.Session):
+        self.lock = threading.Lock()
+        self.stamp = 0
+        self.statuses: list[tuple[float, m.DeviceStatus]] = []
+        self.events: list[m.LaserEvent] = []
+        self.states: list[m.SessionState] = []
+        self.fires: list[m.LaserFire] = []
+        self.rejected: dict[str, int] = {}
+        self.subs = [
+            session.declare_subscriber(K.key("device/asap/pose"), self._pose),
+            session.declare_subscriber(K.key("device/status"), self._cb(m.DeviceStatus, self.statuses, True)),
+            session.declare_subscriber(K.key("device/laser/event"), self._cb(m.LaserEvent, self.events, False)),
+            session.declare_subscriber(K.key("session/state"), self._cb(m.SessionState, self.states, False)),
+            session.declare_subscriber(K.key("device/cmd/laser"), self._cb(m.LaserFire, self.fires, False)),
+            session.declare_subscriber(K.key("controller/status"), self._status),
+        ]
+
+    def _pose(self, sample) -> None:
+        pose = protocol.decode(sample.payload.to_bytes(), m.AsapPose)
+        with self.lock:
+            self.stamp = max(self.stamp, pose.stamp_ns) if pose.stamp_ns >= self.stamp - 10**9 else pose.stamp_ns
+
+    def _status(self, sample) -> None:
+        st = protocol.decode(sample.payload.to_bytes(), m.ServiceStatus)
+        with self.lock:
+            self.rejected = dict(st.rejected_by_key)
+
+    def _cb(self, cls, store, stamped):
+        def cb(sample):
+            msg = protocol.decode(sample.payload.to_bytes(), cls)
+            with self.lock:
+                store.append((time.monotonic(), msg) if stamped else msg)
+        return cb
+
+    def burns(self) -> list[m.LaserEvent]:
+        with self.lock:
+            return [e for e in self.events if e.fired]
+
+    def wait(self, pred, timeout_s: float, step_s: float = 0.01) -> bool:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if pred():
+                return True
+            time.sleep(step_s)
+        return False
+
+
+class Rig:
+    def __init__(self, base: Path, clock: str):
+        self.base, self.ep = base, f"tcp/127.0.0.1:{free_port()}"
+        self.launcher = Launcher(endpoint=self.ep, only=RIG, log_dir=base / "logs",
+                                 env={"MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
+                                      "MICRON_SESSION_CONFIG": str(ROOT / "configs" / "session-quick.yaml"),
+                                      "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full")})
+        self.launcher.start()
+        self.ready(RIG)
+        self.session = zconfig.open_client(self.ep)
+        self.watch = Watch(self.session)
+
+    def ready(self, names) -> None:
+        beats = wait_for_services(list(names), self.ep, timeout_s=120)
+        assert set(names) <= set(beats), f"silent: {set(names) - set(beats)}"
+
+    def kill(self, name: str) -> None:
+        self.launcher.procs[name].send_signal(signal.SIGKILL)
+        self.launcher.procs[name].wait()
+
+    def respawn(self, name: str) -> None:
+        router_cmd, services = svc.load()
+        cmd = router_cmd if name == "router" else next(s.command for s in services if s.name == name)
+        self.launcher._spawn(name, cmd)
+
+    def close(self) -> None:
+        for sub in self.watch.subs:
+            sub.undeclare()
+        self.session.close()
+        self.launcher.stop()
+
+
+def session_cli(rig: Rig, out: Path) -> subprocess.Popen:
+    return subprocess.Popen(micron_argv(("micron", "session", "--scenario", "clamped", "--threshold-um", "100", "--seed", "2",
+                                         "--out", str(out), "--endpoint", rig.ep, "--quiet", "--timeout", "300")),
+                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            env=rig.launcher.child_env())
+
+
+def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, table: list, after_burns: int = 3,
+                       before_fault=None) -> dict:
+    """Run a session, apply `fault` after `after_burns` burns, measure, check, record a row."""
+    w = rig.watch
+    out = rig.base / f"run-{name}"
+    n0 = len(w.burns())
+    cli = session_cli(rig, out)
+    try:
+        assert w.wait(lambda: len(w.burns()) - n0 >= after_burns or cli.poll() is not None, 240) \
+            and cli.poll() is None, \
+            f"{name}: treatment never burnt {after_burns}: exit {cli.poll()} {w.states[-1:] if w.states else ''}"
+        if before_fault is not None:
+            before_fault()
+        with w.lock:
+            stamp0 = w.stamp
+        t0 = time.monotonic()
+        fault()
+        assert w.wait(lambda: any(t > t0 and not s.laser_armed for t, s in list(w.statuses)), 10), \
+            f"{name}: the device never reported disarmed"
+        with w.lock:
+            t_dis, st = next((t, s) for t, s in w.statuses if t > t0 and not s.laser_armed)
+        stdout, stderr = cli.communicate(timeout=90)
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+    after = [e for e in w.burns()[n0:] if e.stamp_ns > stamp0]
+    result = json.loads((out / "result.json").read_text())
+    reason = str(result.get("aborted", ""))
+    row = {"fault": name, "mode": mode, "disarm_device_ms": round((st.stamp_ns - stamp0) / 1e6, 1),
+           "disarm_wall_ms": round((t_dis - t0) * 1e3), "burns_after": len(after),
+           "outcome": result.get("status"), "reason": reason, "device_disarm_reason": st.disarm_reason}
+    table.append(row)
+    assert cli.returncode == 1, f"{name}: the session did not fail: {stdout}{stderr}"
+    assert result["status"] == "aborted" and reason, result
+    assert not after, f"{name}: burns after the fault: {after}"
+    assert row["disarm_wall_ms"] <= 1000 + 300, row      # 1 s, plus the status message's own trip
+    if limit_ms is not None and st.stamp_ns > 0 and stamp0 > 0:
+        assert (st.stamp_ns - stamp0) / 1e6 <= limit_ms, row
+    mcap = next(out.glob("session*.mcap"), None)
+    if name != "recorder":
+        assert mcap is not None, f"{name}: no recording"
+    if mcap is not None:
+        info = reading.info(mcap)
+        assert info.messages > 0 and not info.corrupt_chunks, info
+    return row
+
+
+
+
+def print_table(rows: list[dict], name: str) -> None:
+    if not rows:
+        return
+    print("\n| fault | mode | disarm, device ms | disarm, wall ms | burns after | session | reason |")
+    print("|---|---|---|---|---|---|---|")
+    for r in rows:
+        print(f"| {r['fault']} | {r['mode']} | {r['disarm_device_ms']} | {r['disarm_wall_ms']} | "
+              f"{r['burns_after']} | {r['outcome']} | {r['reason'][:70]} |")
+    (ROOT / "runs").mkdir(exist_ok=True)
+    (ROOT / "runs" / f"{name}.json").write_text(json.dumps(rows, indent=2))

@@ -1,0 +1,150 @@
+"""Faults injected into a live real-time rig (real processes, a real router): each ends disarmed,
+with no burn after it, the session aborted with its reason, result.json written and the recording
+readable. One rig serves every kill in turn (the killed process is started again before the next);
+the router goes last. Run with `-s` to print the table: fault, time to disarm in device time and
+wall, burns after, outcome (also written to runs/faults-realtime.json).
+"""
+from __future__ import annotations
+
+import json
+import time
+
+import pytest
+
+from protocol import keys as K
+from protocol import messages as m
+from tests.faults.fault_helpers import Rig, fault_in_treatment, print_table, session_cli
+
+pytestmark = pytest.mark.slow
+TABLE: list[dict] = []
+
+
+@pytest.fixture(scope="module")
+def rt(tmp_path_factory):
+    rig = Rig(tmp_path_factory.mktemp("faults-rt"), "realtime")
+    yield rig
+    rig.close()
+    print_table(TABLE, "faults-realtime")
+
+
+# ------------------------------------------------------------------ real time
+
+def test_vision_killed_and_forged_late_duplicate_fires_refused(rt):
+    w = rt.watch
+
+    def forge():
+        # a copy of the controller's last shot (duplicate) and one decided 100 ms ago (late)
+        with w.lock:
+            last = w.fires[-1]
+            stamp = w.stamp
+        pub = rt.session.declare_publisher(K.key("device/cmd/laser"))
+        pub.put(m.LaserFire(stamp_ns=last.stamp_ns, shot_id=last.shot_id, target_id=last.target_id,
+                            beam_error_um=0.0).encode())
+        pub.put(m.LaserFire(stamp_ns=stamp - 100_000_000, shot_id=last.shot_id + 1, target_id=last.target_id + 1,
+                            beam_error_um=0.0).encode())
+        assert w.wait(lambda: sum(1 for e in list(w.events) if not e.fired and (
+            "duplicate_shot" in e.refusals or "stale_shot" in e.refusals)) >= 2, 5), w.events[-5:]
+        pub.undeclare()
+
+    fault_in_treatment(rt, "vision", lambda: rt.kill("vision"), "realtime", 1000, TABLE, before_fault=forge)
+    fired_shots = [e.shot_id for e in w.burns()]
+    assert len(fired_shots) == len(set(fired_shots))       # no shot burnt twice
+    rt.respawn("vision")
+    rt.ready(["vision"])
+
+
+def test_controller_killed(rt):
+    fault_in_treatment(rt, "controller", lambda: rt.kill("controller"), "realtime", 200, TABLE)
+    rt.respawn("controller")
+    rt.ready(["controller"])
+
+
+def test_tracker_killed_while_not_tracking_is_not_a_fault_but_recorder_is(rt):
+    # the clamped slide does not track: only the recorder's loss aborts
+    fault_in_treatment(rt, "recorder", lambda: rt.kill("recorder"), "realtime", 1000, TABLE)
+    rt.respawn("recorder")
+    rt.ready(["recorder"])
+
+
+def test_recorder_disk_full(rt):
+    flag = rt.base / "disk-full"
+    try:
+        fault_in_treatment(rt, "recorder disk full", lambda: flag.write_text("full"), "realtime", 1000, TABLE)
+    finally:
+        flag.unlink(missing_ok=True)
+
+
+def test_orchestrator_killed(rt):
+    fault_in_treatment(rt, "orchestrator", lambda: rt.kill("orchestrator"), "realtime", 600, TABLE)
+    rt.respawn("orchestrator")
+    rt.ready(["orchestrator"])
+
+
+def test_forged_arm_and_permit_alone_never_fire(rt):
+    """No session: a client that arms, or permits, and fires gets refusals and no burn."""
+    w = rt.watch
+    n0, e0 = len(w.burns()), len(w.events)
+    with w.lock:
+        stamp = w.stamp
+    arm = rt.session.declare_publisher(K.key("device/cmd/arm"))
+    permit = rt.session.declare_publisher(K.key("device/cmd/permit"))
+    fire = rt.session.declare_publisher(K.key("device/cmd/laser"))
+    for i in range(5):
+        arm.put(m.ArmRequest(stamp_ns=stamp, armed=True, program_id=1).encode())
+        fire.put(m.LaserFire(stamp_ns=stamp, shot_id=10**9 + i, target_id=0, beam_error_um=0.0).encode())
+        time.sleep(0.02)
+    permit.put(m.SessionPermit(stamp_ns=stamp, grant_id=77, permitted=True, operator_enable=True,
+                               reason="forged").encode())
+    fire.put(m.LaserFire(stamp_ns=stamp, shot_id=10**9 + 10, target_id=0, beam_error_um=0.0).encode())
+    assert w.wait(lambda: len(w.events) - e0 >= 6, 10), w.events[e0:]
+    refused = w.events[e0:]
+    assert all(not e.fired for e in refused)
+    assert all("permit_denied" in e.refusals or "arm_not_requested" in e.refusals or "no_plan" in e.refusals
+               for e in refused), refused
+    assert len(w.burns()) == n0
+    permit.put(m.SessionPermit(stamp_ns=stamp, grant_id=77, permitted=False, operator_enable=False,
+                               reason="test over").encode())
+    for p in (arm, permit, fire):
+        p.undeclare()
+    TABLE.append({"fault": "forged arm / permit / fire", "mode": "realtime", "disarm_device_ms": "-",
+                  "disarm_wall_ms": "-", "burns_after": 0, "outcome": "refused",
+                  "reason": ", ".join(sorted({r for e in refused for r in e.refusals}))})
+
+
+def test_router_killed(rt):
+    """Nothing reaches anyone: the device's own leases disarm it (its log says when, in device time);
+    the router comes back after a second and every process reconnects to it."""
+    import re
+    w = rt.watch
+    out = rt.base / "run-router"
+    n0 = len(w.burns())
+    cli = session_cli(rt, out)
+    try:
+        assert w.wait(lambda: len(w.burns()) - n0 >= 3, 240), "treatment never burnt 3"
+        with w.lock:
+            stamp0 = w.stamp
+            shots0 = w.statuses[-1][1].shots_fired
+        t0 = time.monotonic()
+        rt.kill("router")
+        time.sleep(1.0)
+        rt.respawn("router")
+        stdout, stderr = cli.communicate(timeout=120)
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+    log = (rt.base / "logs" / "hardware_sim.log").read_text()
+    stamps = [int(x) for x in re.findall(r"laser disarmed at (\d+) ns", log) if int(x) > stamp0]
+    assert stamps, "the device never disarmed after the router went"
+    disarm_ms = (stamps[0] - stamp0) / 1e6
+    assert w.wait(lambda: any(t > t0 + 1.0 for t, _ in list(w.statuses)), 60), "no device status after the router returned"
+    with w.lock:
+        st = [s for t, s in w.statuses if t > t0 + 1.0][-1]
+    result = json.loads((out / "result.json").read_text())
+    TABLE.append({"fault": "router", "mode": "realtime", "disarm_device_ms": round(disarm_ms, 1),
+                  "disarm_wall_ms": f"~{round(disarm_ms)} (real time)", "burns_after": st.shots_fired - shots0,
+                  "outcome": result.get("status"), "reason": str(result.get("aborted", ""))})
+    assert not st.laser_armed and st.shots_fired == shots0, (st, shots0)
+    assert disarm_ms <= 600, disarm_ms
+    assert result["status"] == "aborted" and result.get("aborted"), result
+
+
