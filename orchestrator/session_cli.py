@@ -11,7 +11,10 @@ from pathlib import Path
 import zenoh
 
 import protocol
+from orchestrator import preflight, runs_cli
 from orchestrator.launcher import Launcher
+from orchestrator.progress import Progress
+from orchestrator.session_view import SessionView
 from orchestrator.watch import collect_heartbeats, wait_for_services
 from protocol import keys as K
 from protocol import messages as m
@@ -40,6 +43,7 @@ def format_row(result: dict) -> str:
 
 
 IDLE_PHASES = ("idle", "done", "aborted")
+SERVICES_TIMEOUT_S = 300.0  # wall seconds for every live process's first heartbeat (one that exits fails at once)
 STATE_WAIT_S = 1.5   # the orchestrator publishes its state at least every 0.5 s
 
 
@@ -47,8 +51,8 @@ class SessionRun:
     """Send `start`, follow `session/state`, return the phase it ended in ("done", "aborted",
     "timeout", or "busy" when the service set is running another session: nothing was started)."""
 
-    def __init__(self, endpoint: str | None, quiet: bool = False):
-        self.endpoint, self.quiet = endpoint, quiet
+    def __init__(self, endpoint: str | None, quiet: bool = False, view=None):
+        self.endpoint, self.quiet, self.view = endpoint, quiet, view   # view: a SessionView or None
         self.state: m.SessionState | None = None
         self.last_line = ""
         self.out_dir = ""    # ours, once start is sent: only our session's progress is printed
@@ -62,14 +66,16 @@ class SessionRun:
         self.state = st
         if not self.out_dir or st.out_dir != self.out_dir:
             return
-        line = f"[{st.phase:<11}] burns {st.burnt}/{st.planned}"
-        if st.running_mean_um >= 0:
-            line += f"  running mean {st.running_mean_um:6.1f} um"
-        if st.detail:
-            line += f"  {st.detail}"
-        if line != self.last_line and not self.quiet:
-            print(line, flush=True)
-            self.last_line = line
+        if self.view is not None:
+            self.view.on_state(st)
+
+    def on_progress(self, sample) -> None:
+        try:
+            p = protocol.decode(sample.payload.to_bytes(), m.SessionProgress, str(sample.key_expr))
+        except protocol.DecodeError:
+            return
+        if self.view is not None and self.out_dir and p.out_dir == self.out_dir:
+            self.view.on_progress(p)
 
     def run(self, cmd: m.SessionCommand, timeout_s: float) -> str:
         with zconfig.open_client(self.endpoint) as s:
@@ -77,6 +83,7 @@ class SessionRun:
             alive = s.liveliness().declare_subscriber(
                 K.key("alive/orchestrator"),
                 lambda x: setattr(self, "orchestrator_lost", x.kind == zenoh.SampleKind.DELETE), history=True)
+            sub_progress = s.declare_subscriber(K.key("session/progress"), self.on_progress)
             try:
                 # Another client's session running here: say so instead of following it (and, on
                 # a timeout, aborting it).
@@ -110,6 +117,7 @@ class SessionRun:
             finally:
                 sub.undeclare()
                 alive.undeclare()
+                sub_progress.undeclare()
 
 
 def running_orchestrator(endpoint: str) -> bool:
@@ -136,6 +144,58 @@ def bad_args(args: argparse.Namespace) -> str | None:
     return None
 
 
+def wait_for_start(launcher: Launcher, endpoint: str, view) -> tuple[list[str], str]:
+    """Wait for every process's first heartbeat, patiently while they live (a loaded machine imports
+    slowly), at once when one exits. ([], "") when all are up, else (the missing, why)."""
+    names = launcher.names()
+    heard: set[str] = set()
+    deadline = time.monotonic() + SERVICES_TIMEOUT_S
+
+    def on_beat(now: set[str]) -> None:
+        heard.update(now & set(names))
+        view.services(len(heard), len(names))
+
+    while time.monotonic() < deadline:
+        on_beat(set(wait_for_services(sorted(set(names) - heard), endpoint, timeout_s=3.0, on_beat=on_beat)))
+        if heard >= set(names):
+            return [], ""
+        dead = {n: c for n, c in launcher.dead().items() if n not in heard}
+        if dead:
+            name, code = next(iter(dead.items()))
+            log = launcher.log_dir / f"{name}.log" if launcher.log_dir else None
+            last = (log.read_text(errors="replace").strip().splitlines() or [""])[-1][:200] if log and log.exists() else ""
+            return sorted(set(names) - heard), (f"{name} exited with code {code} before its first heartbeat"
+                                                 + (f": {last}" if last else ""))
+    missing = sorted(set(names) - heard)
+    return missing, (f"no heartbeat from {', '.join(missing)} within {SERVICES_TIMEOUT_S:.0f} s; "
+                     "a loaded machine starts slower: try again, or `micron up --check` to see which fails")
+
+
+def start_router(launcher: Launcher, endpoint: str, out: Path) -> None:
+    """Start the router (or use a bare one already there) and the services; a port another program
+    holds, or a router that does not come up, is a `UserError` saying what to do."""
+    from orchestrator.launcher import endpoint_port
+    host, port = endpoint_port(endpoint)
+    router = True
+    if preflight.port_in_use(host, port):
+        try:     # a Zenoh router with no service set: ours join it
+            zconfig.open_client(endpoint).close()
+            router = False
+        except Exception:
+            raise preflight.UserError(
+                f"port {port} is in use by a program that is not a Zenoh router, so the rig cannot start "
+                f"there: free it, or choose another port with MICRON_ZENOH_CONNECT=tcp/{host}:PORT and "
+                f"MICRON_ZENOH_LISTEN=tcp/{host}:PORT") from None
+    try:
+        launcher.start(router=router, timeout_s=preflight.ROUTER_START_S)
+    except RuntimeError:
+        log = out / "logs" / "router.log"
+        tail = log.read_text(errors="replace").strip().splitlines()[-1:] if log.exists() else []
+        raise preflight.UserError(
+            f"the Zenoh router did not listen on {endpoint} within {preflight.ROUTER_START_S:.0f} s"
+            + (f" ({tail[0][:160]})" if tail else "") + f"; its log: {log}") from None
+
+
 def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]:
     """`watch`: a context (scoring's TruthWatch) that needs the router up; it is entered once it is."""
     problem = bad_args(args)
@@ -149,35 +209,42 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
     args.out_resolved = str(out)
     endpoint = args.endpoint
     launcher = None
-    if not running_orchestrator(endpoint):
-        launcher = Launcher(endpoint=endpoint, log_dir=out / "logs",
-                            env={"MICRON_CLOCK": "realtime" if args.realtime else "accelerated",
-                                 "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed)})
-        launcher.start()
-        names = launcher.names()
-        beats = wait_for_services(names, endpoint, timeout_s=60)
-        missing = [n for n in names if n not in beats]
-        if missing:
-            launcher.stop()
-            print(f"session: no heartbeat from {', '.join(missing)} (logs in {out / 'logs'})", file=sys.stderr)
-            return 2, None
-    try:
-        if watch is not None:
-            watch.endpoint = endpoint
-            watch.__enter__()
-        cmd = m.SessionCommand(command="start", scenario=args.scenario, threshold_um=float(args.threshold_um),
-                               rate_hz=float(args.rate_hz), seed=int(args.seed),
-                               pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
-                               out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
-        t0 = time.monotonic()
-        run = SessionRun(endpoint, quiet=args.quiet)
-        phase = run.run(cmd, args.timeout)
-        wall = time.monotonic() - t0
-    finally:
-        if watch is not None and hasattr(watch, "session"):
-            watch.__exit__(None, None, None)
-        if launcher is not None:
-            launcher.stop()
+    missing: list[str] = []
+    view = getattr(args, "view", None) or SessionView(Progress(mode="off" if args.quiet else None))
+    with view:
+        if not running_orchestrator(endpoint):
+            launcher = Launcher(endpoint=endpoint, log_dir=out / "logs",
+                                env={"MICRON_CLOCK": "realtime" if args.realtime else "accelerated",
+                                     "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed)})
+            for warning in preflight.monitor_ports():
+                view.print(f"session: {warning}")
+            start_router(launcher, endpoint, out)
+            names = launcher.names()
+            view.services(0, len(names))
+            missing, why = wait_for_start(launcher, endpoint, view)
+            if missing:
+                launcher.stop()
+        if not missing:
+            try:
+                if watch is not None:
+                    watch.endpoint = endpoint
+                    watch.__enter__()
+                cmd = m.SessionCommand(command="start", scenario=args.scenario, threshold_um=float(args.threshold_um),
+                                       rate_hz=float(args.rate_hz), seed=int(args.seed),
+                                       pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
+                                       out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
+                t0 = time.monotonic()
+                run = SessionRun(endpoint, quiet=args.quiet, view=view)
+                phase = run.run(cmd, args.timeout)
+                wall = time.monotonic() - t0
+            finally:
+                if watch is not None and hasattr(watch, "session"):
+                    watch.__exit__(None, None, None)
+                if launcher is not None:
+                    launcher.stop()
+    if missing:
+        print(f"session: {why} (their logs: {out / 'logs'})", file=sys.stderr)
+        return 2, None
     if phase == "busy":
         st = run.state
         print(f"session: the service set at {endpoint} is running another session (phase {st.phase}, "
@@ -213,6 +280,8 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
         return 1, result
     print(format_row(result))
     print(f"session: wrote {result_path} ({wall:.1f} s wall)")
+    if not args.quiet:
+        runs_cli.after_session(out, result)
     return 0, result
 
 

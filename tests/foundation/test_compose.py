@@ -14,7 +14,8 @@ from tests.conftest import ROOT
 def compose_config() -> dict:
     exe = shutil.which("docker-compose")
     if exe is None:
-        pytest.fail("docker-compose is not installed (tests/setup_system.sh installs Debian's package)")
+        pytest.fail("docker-compose is not installed: `sudo apt-get install docker-compose` (Debian's package; "
+                    "`make test` as root installs it)", pytrace=False)
     out = subprocess.run([exe, "-f", str(ROOT / "docker-compose.yml"), "config"], cwd=ROOT,
                          capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
@@ -32,6 +33,8 @@ def test_compose_validates_and_matches_launcher():
         assert tuple(c["command"]) == s.command, f"{s.name}: compose runs {c['command']}, launcher {s.command}"
         assert c["environment"]["MICRON_ZENOH_CONNECT"] == "tcp/router:7447"
         assert c["build"]["context"] == str(ROOT)
+        # an optional service starts only with its profile, as `micron up` starts it only when asked
+        assert (c.get("profiles") == [s.name]) == s.optional, f"{s.name}: profiles {c.get('profiles')}"
     router = conf["services"]["router"]
     assert router["image"].startswith("eclipse/zenoh")
     assert any("7447" in str(p) for p in router["ports"])
