@@ -14,7 +14,8 @@ from dataclasses import dataclass, field
 DEVICE = "hardware_sim"
 ALWAYS = (DEVICE, "vision", "controller")      # no session without them
 IF_PRESENT = ("recorder",)                       # watched when alive at the start (a rig may run without)
-HEARTBEAT_TIMEOUT_S = 10.0   # a hung process (its token stays): lenient, a starved 2-core machine delays beats by seconds
+HEARTBEAT_TIMEOUT_S = 60.0   # a hung process (its token stays); deaths are seen through liveliness at once.
+#                             Lenient: on a starved 2-core machine a device's beats came 36 s apart
 
 
 @dataclass
