@@ -28,7 +28,13 @@ def sample_value(spec: Spec, rng: np.random.Generator):
 
 def sample(cls, rng=None):
     rng = rng or np.random.default_rng(0)
-    return cls(**{name: sample_value(spec, rng) for name, spec in cls.specs().items()})
+    values = {name: sample_value(spec, rng) for name, spec in cls.specs().items()}
+    if cls is m.DevicePlan:    # what validate() asks beyond types
+        values["plane_normal"] = values["plane_normal"] / np.linalg.norm(values["plane_normal"])
+        values["tip_offset_mm"] = np.array([0.0, 0.0, 54.0])
+        values["target_ids"] = np.arange(len(values["targets_mm"]), dtype=np.int64)
+        values["tolerance_um"] = 100.0
+    return cls(**values)
 
 
 def equal(a, b) -> bool:
@@ -141,3 +147,34 @@ def test_missing_field_and_bad_choice():
 def test_protocol_doc_is_current():
     from protocol import docgen
     assert docgen.main(["--check"]) == 0, "docs/protocol.md is stale: run python -m protocol.docgen"
+
+
+def _program(**kw):
+    base = dict(program_id=1, kind="hold", waypoints=[], targets_mm=np.zeros((0, 3)), target_ids=np.zeros(0, np.int64),
+                threshold_um=100.0, d_lim_mm=3.0, rcm_mm=np.zeros(3), mode="automated", rate_hz=1.0, zones=[],
+                tracking=False, calibration_id=-1, surface_id=-1, operator_enable=False)
+    return m.ControllerProgram(**{**base, **kw})
+
+
+@pytest.mark.parametrize("kw,field", [
+    (dict(kind="hold"), "waypoints"),                                            # the empty hold
+    (dict(kind="trajectory"), "waypoints"),
+    (dict(kind="treat"), "targets_mm"),
+    (dict(kind="treat", targets_mm=np.zeros((2, 3)), target_ids=np.array([1, 1])), "target_ids"),
+    (dict(kind="treat", targets_mm=np.zeros((1, 3)), target_ids=np.array([1]), threshold_um=0.0), "threshold_um"),
+    (dict(kind="treat", targets_mm=np.zeros((1, 3)), target_ids=np.array([1]), threshold_um=1e12), "threshold_um"),
+])
+def test_programs_that_make_no_sense_are_refused_at_decode(kw, field):
+    with pytest.raises(DecodeError) as exc:
+        protocol.decode(_program(**kw).encode(), m.ControllerProgram, "micron/rig0/controller/cmd")
+    assert exc.value.field == field and exc.value.key == "micron/rig0/controller/cmd"
+
+
+@pytest.mark.parametrize("threshold,rate,seed,field", [(0.0, 1.0, 1, "threshold_um"), (1001.0, 1.0, 1, "threshold_um"),
+                                                        (100.0, 0.0, 1, "rate_hz"), (100.0, 1.0, -1, "seed")])
+def test_session_starts_that_make_no_sense_are_refused(threshold, rate, seed, field):
+    cmd = m.SessionCommand(command="start", scenario="clamped", threshold_um=threshold, rate_hz=rate, seed=seed,
+                           pattern="", out_dir="/tmp/x", request_id=1, until="")
+    with pytest.raises(DecodeError) as exc:
+        protocol.decode(cmd.encode(), m.SessionCommand, "k")
+    assert exc.value.field == field
