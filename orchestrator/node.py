@@ -95,8 +95,17 @@ class Orchestrator:
         node.subscribe("recorder/status", lambda st: self.sup.recorder_status(st.stats))
         prefix = node.key("alive/")
         node._declared.append(node.session.liveliness().declare_subscriber(
-            node.key("alive/*"), lambda s: node.inbox.put((str(s.key_expr), _Token(
-                str(s.key_expr)[len(prefix):], s.kind == zenoh.SampleKind.PUT), self.on_token)), history=True))
+            node.key("alive/*"), lambda s: self.on_token_sample(str(s.key_expr)[len(prefix):],
+                                                                s.kind == zenoh.SampleKind.PUT), history=True))
+
+    def on_token_sample(self, service: str, present: bool) -> None:
+        """On Zenoh's thread: a watched service gone withdraws the permit at once (the main loop may be
+        seconds behind under load, poses queued before this); the abort follows there."""
+        if not present and service in self.sup.watched and self.grant is not None:
+            self.node.publish("device/cmd/permit", m.SessionPermit(
+                stamp_ns=self.grant_stamp, grant_id=self.grant, permitted=False, operator_enable=False,
+                reason=f"supervision: {service} gone"))
+        self.node.inbox.put((service, _Token(service, present), self.on_token))
 
     def on_heartbeat(self, hb: m.Heartbeat) -> None:
         now = time.monotonic()
