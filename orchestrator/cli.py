@@ -51,7 +51,8 @@ def cmd_up(args: argparse.Namespace) -> int:
     from orchestrator.launcher import Launcher
     from orchestrator.watch import wait_for_services, print_status
 
-    launcher = Launcher(endpoint=args.endpoint, env=_service_env(args), log_dir=args.log_dir)
+    launcher = Launcher(endpoint=args.endpoint, env=_service_env(args), log_dir=args.log_dir,
+                        extra=["ros2"] if args.ros2 else [])
     stop = threading.Event()
     signal.signal(signal.SIGTERM, lambda *_: stop.set())
     signal.signal(signal.SIGINT, lambda *_: stop.set())
@@ -85,7 +86,7 @@ def cmd_status(args: argparse.Namespace) -> int:
 
     beats = collect_heartbeats(endpoint=args.endpoint, seconds=args.seconds)
     _, services = svc.load()
-    print_status(beats, [s.name for s in services])
+    print_status(beats, [s.name for s in services if not s.optional or s.name in beats])
     return 0 if beats else 1
 
 
@@ -123,6 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--scenario", default=None)
     u.add_argument("--seed", type=int, default=None)
     u.add_argument("--log-dir", default=None, type=lambda x: __import__("pathlib").Path(x))
+    u.add_argument("--ros2", action="store_true", help="also the ros2 service: the rig as ROS 2 topics (rmw_zenoh)")
     u.set_defaults(func=cmd_up)
 
     st = sub.add_parser("status", help=cmd_status.__doc__)
@@ -142,9 +144,18 @@ def _extra_verbs():
 
 
 def main(argv: list[str] | None = None) -> int:
+    from orchestrator.preflight import explain
+
     args = build_parser().parse_args(argv)
     _logging(args.verbose)
-    return args.func(args) or 0
+    try:
+        return args.func(args) or 0
+    except Exception as exc:   # a set-up problem gets one line with its fix; a bug keeps its traceback
+        why = explain(exc)
+        if why is None or args.verbose:
+            raise
+        print(f"micron {args.verb}: {why}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -1,5 +1,8 @@
 """Transcode a recording (msgpack channels) into one Foxglove reads: JSON with JSON schemas, and
-the cameras as `foxglove.CompressedImage` (protobuf, Foxglove's own schema from foxglove-sdk).
+the cameras as `foxglove.CompressedImage` (protobuf, Foxglove's own schema from foxglove-sdk), and
+the 3D scene (services/foxglove/scene.py): `<ns>/3d/transforms` (FrameTransforms), `<ns>/3d/scene`
+(SceneUpdate) and `<ns>/camera/<side>/calibration` (CameraCalibration), stamped at the log time
+of the message that changed them, as the images are.
 
 Each channel keeps its topic (the full key); each message keeps its log time, publish time and
 sequence. A CompressedImage's `timestamp` is the log time (receive time), the timeline Foxglove plays
@@ -20,12 +23,19 @@ from foxglove import messages as fm
 from mcap.writer import CompressionType, Writer
 
 import protocol
+from protocol import keys
 from protocol import messages as m
 from protocol.codec import DecodeError, unpack
 from services.export import images, jsonview
+from services.foxglove.scene import INPUT_KEYS as SCENE_KEYS
+from services.foxglove.scene import FoxgloveScene
+from services.foxglove.scene import topics as scene_topics
 from services.recorder import reading
 
 IMAGE_SCHEMA = "foxglove.CompressedImage"
+# Foxglove's own schemas (protobuf) this export writes: the images and the 3D scene
+PROTOBUF = {IMAGE_SCHEMA: fm.CompressedImage, "foxglove.FrameTransforms": fm.FrameTransforms,
+            "foxglove.SceneUpdate": fm.SceneUpdate, "foxglove.CameraCalibration": fm.CameraCalibration}
 LIBRARY = f"micron-export/{protocol.__version__}"
 
 
@@ -33,6 +43,7 @@ LIBRARY = f"micron-export/{protocol.__version__}"
 class ExportStats:
     messages: int = 0
     images: int = 0
+    scene: int = 0                                          # 3D scene messages (transforms, entities, calibrations)
     skipped: Counter = field(default_factory=Counter)      # topic -> payloads left out
     reasons: dict[str, str] = field(default_factory=dict)  # topic -> the first reason
     channels: dict[str, str] = field(default_factory=dict)  # topic -> schema name written
@@ -53,8 +64,8 @@ class _Out:
     def schema(self, name: str) -> int:
         sid = self.schemas.get(name)
         if sid is None:
-            if name == IMAGE_SCHEMA:
-                s = fm.CompressedImage.get_schema()
+            if name in PROTOBUF:
+                s = PROTOBUF[name].get_schema()
                 sid = self.w.register_schema(s.name, s.encoding, s.data)
             elif name == jsonview.UNKNOWN:
                 sid = self.w.register_schema(name, jsonview.SCHEMA_ENCODING,
@@ -69,7 +80,7 @@ class _Out:
         """The channel of `topic`; None when it already holds another schema."""
         got = self.channels.get(topic)
         if got is None:
-            encoding = "protobuf" if schema_name == IMAGE_SCHEMA else jsonview.MESSAGE_ENCODING
+            encoding = "protobuf" if schema_name in PROTOBUF else jsonview.MESSAGE_ENCODING
             cid = self.w.register_channel(topic, encoding, self.schema(schema_name))
             got = self.channels[topic] = (cid, schema_name)
         return got[0] if got[1] == schema_name else None
@@ -97,12 +108,14 @@ def convert(topic: str, payload: bytes, log_time_ns: int, jpeg_quality: int) -> 
 
 
 def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality: int = 90,
-                    compression: str = "zstd") -> ExportStats:
-    """Write `dst` from the recording `src`; returns what was written and left out."""
+                    compression: str = "zstd", on_progress=None) -> ExportStats:
+    """Write `dst` from the recording `src`; returns what was written and left out.
+    `on_progress(done, total)`: messages read of the file's total (0 when the file has no summary)."""
     src, dst = Path(src), Path(dst)
     if src.resolve() == dst.resolve():
         raise ValueError("the export must not overwrite its input")
-    meta = reading.info(src).metadata
+    src_info = reading.info(src)
+    meta, total = src_info.metadata, src_info.messages
     stats = ExportStats()
     dst.parent.mkdir(parents=True, exist_ok=True)
     tmp = dst.with_name(dst.name + ".part")  # a failed export leaves no half file under the real name
@@ -115,7 +128,12 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality
                 w.add_metadata(name, dict(values))
             w.add_metadata("micron-export", {"source": str(src), "exporter": LIBRARY})
             out = _Out(w)
-            for rec in reading.messages(src):
+            prefix = (src_info.namespace or keys.namespace()) + "/"
+            scene = FoxgloveScene(prefix[:-1])
+            names = {t: f"foxglove.{cls.__name__}" for t, cls in scene_topics(prefix[:-1]).items()}
+            for n_read, rec in enumerate(reading.messages(src), 1):
+                if on_progress is not None and n_read % 200 == 0:   # a callback per message would cost
+                    on_progress(n_read, total)
                 try:
                     schema_name, data = convert(rec.topic, rec.data, rec.log_time_ns, jpeg_quality)
                 except (DecodeError, msgpack.ExtraData, ValueError) as exc:
@@ -132,6 +150,18 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality
                               sequence=rec.sequence)
                 stats.messages += 1
                 stats.images += schema_name == IMAGE_SCHEMA
+                rel = rec.topic[len(prefix):]
+                first_frame = schema_name == IMAGE_SCHEMA and rel.rsplit("/", 1)[-1] not in scene.scene.image_size
+                if rec.topic.startswith(prefix) and (rel in SCENE_KEYS or first_frame):
+                    # the 3D scene from the same message (decoded again: the view above is per key);
+                    # of the frames only each camera's first, for the image size
+                    msg = (m.CameraFrame if first_frame else m.REGISTRY[schema_name]).from_wire(
+                        unpack(rec.data, rec.topic), rec.topic)
+                    for topic, fmsg in scene.feed(rel, msg, rec.log_time_ns):
+                        sid = out.channel(topic, names[topic])
+                        w.add_message(sid, log_time=rec.log_time_ns, publish_time=rec.log_time_ns,
+                                      data=fmsg.encode())
+                        stats.scene += 1
             w.finish()
         os.replace(tmp, dst)
     finally:
