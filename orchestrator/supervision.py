@@ -46,15 +46,17 @@ class Supervisor:
             self.write_error = str(stats.get("error", ""))[:300]
 
     # ------------------------------------------------------------ a session
-    def start(self, tracking: bool, now_s: float) -> list[str]:
-        """Begin watching; returns the services it needs that are not alive (the session cannot start)."""
-        want = list(ALWAYS) + [s for s in IF_PRESENT if s in self.alive or self._beating(s, now_s)]
+    def start(self, tracking: bool, now_s: float, alive=lambda service: False) -> list[str]:
+        """Begin watching; returns the services it needs that are not alive (the session cannot start).
+        `alive`: another view of presence (the node's heartbeat table)."""
+        up = lambda s: s in self.alive or self._beating(s, now_s) or alive(s)
+        want = list(ALWAYS) + [s for s in IF_PRESENT if up(s)]
         if tracking:
             want.append("tracker")
         self.watched = tuple(want)
         self.lost = {}
         self.errors_at_start = self.write_errors
-        return [s for s in want if s not in self.alive and not self._beating(s, now_s)]
+        return [s for s in want if not up(s)]
 
     def track(self, tracking: bool, now_s: float) -> None:
         """The treatment tracks the eye: the tracker joins the watched set."""
@@ -71,9 +73,9 @@ class Supervisor:
         for s in self.watched:
             if s in self.lost:
                 return f"{s}: {self.lost[s]}"
-            if not self._beating(s, now_s):
-                last = self.beats.get(s)
-                return f"{s}: no heartbeat for {now_s - last:.1f} s" if last is not None else f"{s}: never heard"
+            last = self.beats.get(s)
+            if last is not None and not self._beating(s, now_s):
+                return f"{s}: no heartbeat for {now_s - last:.1f} s"
         if "recorder" in self.watched and self.write_errors > getattr(self, "errors_at_start", 0):
             return f"recorder: cannot write the recording ({self.write_error})"
         return None

@@ -79,8 +79,7 @@ class ControllerNode:
         self.node_fault = ""
         node.liveliness_token("lockstep/controller")
         prefix = node.key("lockstep/")
-        node._declared.append(node.session.liveliness().declare_subscriber(
-            node.key("lockstep/*"), lambda s: self._token(s, prefix), history=True))
+        node.watch_liveliness("lockstep/*", lambda s: self._token(s, prefix))
 
     def _reset_world(self) -> None:
         """A new device clock (a simulator reset): nothing of the old run carries over."""
@@ -290,7 +289,7 @@ class ControllerNode:
     def wants_arm(self) -> bool:
         msg = self.program_msg
         return (msg is not None and msg.kind == "treat" and not self.core.program_done
-                and self.core.fault is None and not self.node_fault)
+                and self.core.fault is None and not self.node_fault and not self.core.paused)
 
     def renew_arm(self, stamp_ns: int) -> None:
         """The arm request is a lease: renewed while treating, released once when not."""
@@ -316,6 +315,11 @@ class ControllerNode:
 
     def start(self, msg: m.ControllerProgram, stamp_ns: int) -> None:
         self.queued.popleft()
+        if msg.kind in ("pause", "resume"):
+            # acts on the running program, which stays this state's program (its id, its progress)
+            (self.core.pause if msg.kind == "pause" else self.core.resume)(stamp_ns)
+            self.publish_state(force=True)
+            return
         self.program_msg = msg
         self.node_fault = ""
         if msg.calibration_id >= 0:

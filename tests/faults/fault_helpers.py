@@ -12,9 +12,9 @@ from pathlib import Path
 import zenoh
 
 import protocol
-from orchestrator import services as svc
-from orchestrator.launcher import Launcher, free_port, micron_argv
-from orchestrator.watch import wait_for_services
+from protocol import graph as svc
+from orchestrator.cli.launcher import Launcher, free_port, micron_argv
+from orchestrator.cli.watch import wait_for_services
 from protocol import keys as K
 from protocol import messages as m
 from services import zconfig

@@ -19,17 +19,19 @@ from orchestrator.report import (
     validate_result,
     write_result,
 )
-from services.scoring.image import score_image
+from services.scoring.image import score_image, score_truth
 from tests.scoring.scoring_synth import MAPPING, render
 
 UV = paper_pattern().targets_uv_mm
 PLANE = dict(plane_point_mm=[0.1, -0.2, 0.05], plane_normal=[0.02, -0.01, 1.0], axis_u=[1.0, 0.0, 0.0])
 
 
-def _trial(scenario="clamped", threshold_um=50.0, rate_hz=None, error_mm=0.03, time_s=24.0, seed=0, **kw):
+def _trial(scenario="clamped", threshold_um=50.0, rate_hz=None, error_mm=0.03, time_s=24.0, seed=0,
+           image_score=None, **kw):
     rng = np.random.default_rng(seed)
     burns_uv = UV + rng.normal(0, error_mm, UV.shape)
     burns_uv[3] = np.nan  # one target not burnt
+    errors = score_truth(UV, [None if np.isnan(b).any() else b for b in burns_uv]).errors_um
     return build_result(
         scenario=scenario,
         seed=seed,
@@ -39,6 +41,8 @@ def _trial(scenario="clamped", threshold_um=50.0, rate_hz=None, error_mm=0.03, t
         targets_uv_mm=UV,
         burns_mm=place_on_plane(np.nan_to_num(burns_uv), **PLANE) + np.where(np.isnan(burns_uv[:, :1]), np.nan, 0),
         burns_uv_mm=burns_uv,
+        errors_um=errors,
+        image_errors_um=None if image_score is None else image_score.errors_um,
         time_s=time_s,
         refusals={"beam_not_seen": 4, "error_above_threshold": 17},
         versions={"hardware_sim": "0.1.0"},
@@ -115,11 +119,10 @@ def test_format_row_puts_ours_beside_the_paper():
     res = _trial(error_mm=0.02)
     line = format_row(res)
     s = res["summary"]
-    assert line.startswith("clamped, 50 µm: ours ")
-    assert f"{s['mean_um']:.1f} / {s['std_um']:.1f} / {s['max_um']:.1f} µm, 24.0 s" in line
-    assert line.endswith("paper 26 / 13 / 73 µm, 24.2 s")
-    assert format_row(s, "clamped_50um") == line
-    assert "no such setting" in format_row(s, "clamped_30um")
+    assert line.startswith("clamped     50 um  seed 0    burnt 31/32  ")
+    assert f"mean {s['mean_um']:6.1f} um  std {s['std_um']:6.1f} um  max {s['max_um']:6.1f} um  time   24.0 s" in line
+    assert line.endswith("(paper: 26 / 13 / 73 um, 24.2 s)")
+    assert "paper" not in format_row({**res, "threshold_um": 30.0})      # no such setting in Table I
 
 
 def test_table1_aggregates_trials_and_draws_fig8(tmp_path):
@@ -156,7 +159,7 @@ def test_table1_aggregates_trials_and_draws_fig8(tmp_path):
 
 
 def test_bench_resume_keeps_only_completed_valid_runs(tmp_path):
-    from orchestrator.bench_cli import _completed
+    from orchestrator.cli.bench import _completed
     res = _trial()
     run = tmp_path / "clamped-50um-1hz-s1"
     run.mkdir()

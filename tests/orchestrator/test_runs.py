@@ -6,7 +6,9 @@ import os
 import time
 from pathlib import Path
 
-from orchestrator import cli, preflight, runs_cli
+import orchestrator.cli.app as cli
+from orchestrator.cli import preflight
+from orchestrator.cli import runs as runs_cli
 
 
 def make_run(root: Path, name: str, mcap_bytes: int = 1000, status: str = "done", age_s: float = 0.0) -> Path:
@@ -75,7 +77,7 @@ def test_after_session_warns_over_the_limit(tmp_path, capsys, monkeypatch):
 
 
 def test_set_up_errors_are_one_line_with_the_fix(capsys, monkeypatch):
-    port = __import__("orchestrator.launcher", fromlist=["free_port"]).free_port()
+    port = __import__("orchestrator.cli.launcher", fromlist=["free_port"]).free_port()
     monkeypatch.setenv("MICRON_ZENOH_CONNECT", f"tcp/127.0.0.1:{port}")
     assert cli.main(["status", "--endpoint", f"tcp/127.0.0.1:{port}"]) == 2
     err = capsys.readouterr().err.strip()

@@ -12,7 +12,7 @@ import zenoh.ext as zext
 from rosbags.typesys import Stores, get_typestore
 from scipy.spatial.transform import Rotation
 
-from orchestrator import services as svc
+from protocol import graph as svc
 from protocol import messages as m
 from services import zconfig
 from services.ros2 import rmw

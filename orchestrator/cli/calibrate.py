@@ -5,7 +5,7 @@ import argparse
 import json
 from pathlib import Path
 
-from orchestrator.session_cli import add_session_args, run_session
+from orchestrator.cli.session import add_session_args, run_session
 
 
 def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
@@ -13,7 +13,7 @@ def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
     import numpy as np
 
     from orchestrator import patterns
-    from services.scoring.calibration_check import TruthWatch, evaluate, tip_detector_error_px
+    from orchestrator.bench.calibration_check import TruthWatch, evaluate, tip_detector_error_px
     args.until = "reconstruct"
     args.threshold_um, args.rate_hz, args.pattern = 100.0, 1.0, None
     watch = TruthWatch(None)   # listens while the session runs (run_session opens and closes it)

@@ -11,36 +11,17 @@ from pathlib import Path
 import zenoh
 
 import protocol
-from orchestrator import preflight, runs_cli
-from orchestrator.launcher import Launcher
-from orchestrator.progress import Progress
-from orchestrator.session_view import SessionView
-from orchestrator.watch import collect_heartbeats, wait_for_services
+from orchestrator import report
+from orchestrator.cli import preflight
+from orchestrator.cli import runs as runs_cli
+from orchestrator.cli.launcher import Launcher
+from orchestrator.cli.progress import Progress
+from orchestrator.cli.session_view import SessionView
+from orchestrator.cli.watch import collect_heartbeats, wait_for_services
 from protocol import keys as K
 from protocol import messages as m
 from services import zconfig
-
-def paper_row(scenario: str, threshold_um: float, rate_hz: float):
-    """The paper's (mean, std, max µm, time s) for this setting, from the one Table I in report.py."""
-    from orchestrator import report   # SciPy behind it: not for a command line that is refused
-    row = report.PAPER_BY_SETTING.get(report.setting_of(
-        {"scenario": scenario, "threshold_um": threshold_um, "rate_hz": rate_hz}))
-    return None if row is None else (row.mean_um, row.std_um, row.max_um, row.time_s)
-
-
-def format_row(result: dict) -> str:
-    s = result.get("summary", {})
-    def f(v, w=6, p=1):
-        return f"{v:{w}.{p}f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"
-    line = (f"{result['scenario']:<9} {('%g Hz' % result['rate_hz']) if result['scenario'] == 'manual' else ('%g um' % result['threshold_um']):>7}"
-            f"  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
-            f"  mean {f(s.get('mean_um'))} um  std {f(s.get('std_um'))} um  max {f(s.get('max_um'))} um"
-            f"  time {f(s.get('time_s'))} s")
-    paper = paper_row(result["scenario"], result["threshold_um"], result["rate_hz"])
-    if paper:
-        line += f"   (paper: {paper[0]} / {paper[1]} / {paper[2]} um, {paper[3]} s)"
-    return line
-
+from orchestrator.cli.flags import add_connection_flags
 
 IDLE_PHASES = ("idle", "done", "aborted")
 SERVICES_TIMEOUT_S = 300.0  # wall seconds for every live process's first heartbeat (one that exits fails at once)
@@ -122,7 +103,7 @@ class SessionRun:
 
 def running_orchestrator(endpoint: str) -> bool:
     """Is a service set already up on this endpoint (then the session uses it)?"""
-    from orchestrator.launcher import endpoint_port, wait_port
+    from orchestrator.cli.launcher import endpoint_port, wait_port
     if not wait_port(*endpoint_port(endpoint), timeout_s=0.3):
         return False
     return "orchestrator" in collect_heartbeats(endpoint, seconds=1.5, until={"orchestrator"})
@@ -174,7 +155,7 @@ def wait_for_start(launcher: Launcher, endpoint: str, view) -> tuple[list[str], 
 def start_router(launcher: Launcher, endpoint: str, out: Path) -> None:
     """Start the router (or use a bare one already there) and the services; a port another program
     holds, or a router that does not come up, is a `UserError` saying what to do."""
-    from orchestrator.launcher import endpoint_port
+    from orchestrator.cli.launcher import endpoint_port
     host, port = endpoint_port(endpoint)
     router = True
     if preflight.port_in_use(host, port):
@@ -278,7 +259,7 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
         why = (result or {}).get("aborted", phase)
         print(f"session: {phase}: {why} (see {out})", file=sys.stderr)
         return 1, result
-    print(format_row(result))
+    print(report.format_row(result))
     print(f"session: wrote {result_path} ({wall:.1f} s wall)")
     if not args.quiet:
         runs_cli.after_session(out, result)
@@ -291,7 +272,6 @@ def cmd_session(args: argparse.Namespace) -> int:
 
 
 def add_session_args(p: argparse.ArgumentParser) -> None:
-    import os
     p.add_argument("--scenario", choices=("clamped", "handheld", "manual", "phantom"), default="clamped")
     p.add_argument("--threshold-um", type=float, default=100.0)
     p.add_argument("--rate-hz", type=float, default=1.0, help="manual firing rate")
@@ -299,7 +279,7 @@ def add_session_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--realtime", action="store_true", help="pace the simulator to the wall clock")
     p.add_argument("--pattern", default=None, help="targets file (JSON or CSV, surface mm)")
     p.add_argument("--out", default=None, help="run folder (default runs/<time>-<scenario>-s<seed>)")
-    p.add_argument("--endpoint", default=os.environ.get("MICRON_ZENOH_CONNECT", "tcp/127.0.0.1:7447"))
+    add_connection_flags(p)
     p.add_argument("--timeout", type=float, default=1800.0, help="wall seconds before the session is aborted")
     p.add_argument("--quiet", action="store_true")
 

@@ -1,4 +1,4 @@
-"""`micron inspect` and `micron replay`: thin verbs over services.recorder.info and .player."""
+"""`micron replay`: republish a recording with its timing (services.recorder.player)."""
 from __future__ import annotations
 
 import argparse
@@ -7,26 +7,7 @@ import signal
 import sys
 import threading
 
-
-def cmd_inspect(args: argparse.Namespace) -> int:
-    """Duration, start, end, size, and per key the count, rate and schema of a recording; exit 1 when a
-    chunk fails its CRC (each named), 2 when the file cannot be read."""
-    from services.recorder import info
-
-    try:
-        data = info.inspect_file(args.file)
-    except FileNotFoundError:
-        print(f"inspect: no such file {args.file}", file=sys.stderr)
-        return 2
-    except Exception as exc:  # not an MCAP file at all
-        print(f"inspect: cannot read {args.file}: {type(exc).__name__}: {exc}", file=sys.stderr)
-        return 2
-    print(info.format_json(data) if args.json else info.format_info(data))
-    if data.corrupt_chunks:
-        print(f"inspect: {args.file}: {len(data.corrupt_chunks)} corrupt chunk(s): "
-              + "; ".join(data.corrupt_chunks), file=sys.stderr)
-        return 1
-    return 0
+from orchestrator.cli.flags import add_connection_flags
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
@@ -106,11 +87,6 @@ def live_device(session, ns: str, listen_s: float = 1.5) -> str:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    i = sub.add_parser("inspect", help=cmd_inspect.__doc__)
-    i.add_argument("file")
-    i.add_argument("--json", action="store_true", help="machine-readable output")
-    i.set_defaults(func=cmd_inspect)
-
     r = sub.add_parser("replay", help=cmd_replay.__doc__)
     r.add_argument("file")
     r.add_argument("--rate", type=float, default=1.0, help="playback speed (2: twice as fast)")
@@ -126,6 +102,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     r.add_argument("--ns", default=None, help="publish under this namespace (default: the recorded one + '-replay')")
     r.add_argument("--live", action="store_true", help="publish under the recorded namespace itself (a monitor "
                    "watching it sees the replay); commands stay out while a device is there")
-    r.add_argument("--endpoint", default=os.environ.get("MICRON_ZENOH_CONNECT", "tcp/127.0.0.1:7447"))
+    add_connection_flags(r)
     r.add_argument("--quiet", action="store_true")
     r.set_defaults(func=cmd_replay)

@@ -9,7 +9,7 @@ def cmd_export(args: argparse.Namespace) -> int:
     """Transcode a recording: for Foxglove (JSON + JSON schema, CompressedImage, the 3D scene) or as a ROS 2 bag (CDR)."""
     from services.recorder.reading import NotMcap
 
-    from orchestrator.progress import Progress
+    from orchestrator.cli.progress import Progress
     try:
         with Progress(sys.stderr) as progress:
             def on_progress(done: int, total: int) -> None:
