@@ -19,6 +19,7 @@ from typing import Any, Callable, Iterable
 
 import protocol
 from protocol import messages as m
+from services.recorder import frames as fr
 from services.recorder.keyexpr import KeyFilter
 from services.recorder.mcap_writer import DEFAULT_CHUNK_SIZE, SessionRecorder
 
@@ -46,8 +47,9 @@ class Recorder:
                  exclude: Iterable[str] | None = None, skip_liveness: bool = False,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
                  flush_interval_s: float | None = 1.0, default_dir: str | Path = "runs",
-                 on_reject: Callable[[str, Exception], None] | None = None,
-                 on_write_error: Callable[[str], None] | None = None, fail_when: str | Path | None = None):
+                 on_reject: Callable[[str, Exception], None] | None = None, frames: str = fr.DEFAULT_FORMAT,
+                 encoder_workers: int = 2, on_write_error: Callable[[str], None] | None = None,
+                 fail_when: str | Path | None = None):
         self.ns = ns.strip("/")
         self.state_key = f"{self.ns}/{STATE_KEY}"
         self.out = Path(out) if out else None
@@ -57,6 +59,11 @@ class Recorder:
         self.default_dir = Path(default_dir)
         self.on_reject = on_reject or (lambda key, exc: log.warning("%s", exc))
         self.rec: SessionRecorder | None = None
+        if frames not in fr.FORMATS:
+            raise ValueError(f"frames {frames!r}: one of {', '.join(fr.FORMATS)}")
+        self.frame_keys = {f"{self.ns}/{k}" for k in fr.CAMERA_KEYS}
+        # frames (and whatever arrives behind them) reach the file through the encoder, in order
+        self.encoder = None if frames == "raw" else fr.OrderedEncoder(frames, self._write, workers=encoder_workers)
         self.session_dir: Path | None = None
         self.phase = ""
         self._open_session: tuple[str, int] = ("", 0)   # scenario and seed of the session being opened
@@ -82,9 +89,22 @@ class Recorder:
         self.files.append(str(path))
         log.info("recorder: recording into %s", path)
 
+    def _write(self, key: str, payload: bytes, recv_ns: int) -> None:
+        """Into the open file (the frame encoder's sink too); a failure (a full disk) is counted and told."""
+        if self.rec is None:
+            return
+        try:
+            if self.fail_when is not None and self.fail_when.exists():
+                raise OSError(errno.ENOSPC, "No space left on device (injected)")
+            self.rec.write(key, payload, recv_ns)
+        except OSError as exc:
+            self._write_failed(exc)
+
     def _close(self) -> None:
         if self.rec is None:
             return
+        if self.encoder is not None:
+            self.encoder.drain()
         rec, self.rec, self.session_dir = self.rec, None, None
         try:
             rec.close()
@@ -147,15 +167,14 @@ class Recorder:
             self.skipped += 1
         elif self.rec is None:
             self.idle += 1
+        elif self.encoder is not None:
+            self.encoder.submit(key, payload, recv_ns, key in self.frame_keys)
+            self.messages += 1
+            self.bytes += len(payload)
         else:
-            try:
-                if self.fail_when is not None and self.fail_when.exists():
-                    raise OSError(errno.ENOSPC, "No space left on device (injected)")
-                self.rec.write(key, payload, recv_ns)
-                self.messages += 1
-                self.bytes += len(payload)
-            except OSError as exc:
-                self._write_failed(exc)
+            self._write(key, payload, recv_ns)
+            self.messages += 1
+            self.bytes += len(payload)
         if close_after:
             self._close()
 
@@ -168,6 +187,8 @@ class Recorder:
 
     def tick(self) -> None:
         """Close a chunk left open too long by a quiet stream (call when idle)."""
+        if self.encoder is not None:
+            self.encoder.flush_ready()
         if self.rec is not None:
             try:
                 self.rec.tick(time.time_ns())
@@ -176,10 +197,15 @@ class Recorder:
 
     def close(self) -> None:
         self._close()
+        if self.encoder is not None:
+            self.encoder.close()
 
     def stats(self) -> dict[str, Any]:
         rec = self.rec
         return {"messages": self.messages, "bytes": self.bytes, "file": str(rec.path) if rec else "",
                 "file_messages": rec.stats.messages if rec else 0, "file_bytes": rec.size_bytes if rec else 0,
                 "files": len(self.files), "idle": self.idle, "skipped": self.skipped, "phase": self.phase,
-                "error": self.error, "write_errors": self.write_errors}
+                "error": self.error, "write_errors": self.write_errors, **({} if self.encoder is None else {
+                    "frames_encoded": self.encoder.stats.encoded, "frames_stored_raw": self.encoder.stats.stored_raw,
+                    "frame_bytes_in": self.encoder.stats.bytes_in, "frame_bytes_out": self.encoder.stats.bytes_out,
+                    "frame_encode_cpu_s": round(self.encoder.stats.cpu_s, 3)})}
