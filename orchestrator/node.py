@@ -17,6 +17,8 @@ from typing import Callable
 
 import yaml
 
+import zenoh
+
 import protocol
 from orchestrator.errors import OrchestratorError
 from orchestrator.session import Aborted, Session, SessionError
@@ -88,6 +90,14 @@ class Turns:
                 self.cond.wait()
 
 
+class _Token:
+    """A liveliness change, queued to the loop's thread like a message."""
+    __slots__ = ("service", "present")
+
+    def __init__(self, service: str, present: bool):
+        self.service, self.present = service, present
+
+
 class Orchestrator:
     """The SessionIO of a Zenoh node, and the handlers that feed the session."""
 
@@ -105,7 +115,28 @@ class Orchestrator:
         node.subscribe("device/laser/event", s.on_laser)
         node.subscribe("scoring/result", s.on_score)
         node.subscribe("vision/result", s.on_vision)
-        node.subscribe("*/heartbeat", lambda hb: self.heartbeats.__setitem__(hb.service, time.monotonic()))
+        node.subscribe("*/heartbeat", self.on_heartbeat)
+        node.subscribe("recorder/status", lambda st: s.sup.recorder_status(st.stats))
+        prefix = node.key("alive/")
+        node.watch_liveliness("alive/*", lambda x: self.on_token(str(x.key_expr)[len(prefix):],
+                                                                 x.kind == zenoh.SampleKind.PUT))
+
+    def on_heartbeat(self, hb: m.Heartbeat) -> None:
+        now = time.monotonic()
+        self.heartbeats[hb.service] = now
+        self.session.sup.heartbeat(hb.service, now)
+
+    def on_token(self, service: str, present: bool) -> None:
+        """On Zenoh's thread: the permit goes at once if a watched service died; the supervisor learns it
+        on the loop's thread, in turn with the session."""
+        if not present:
+            self.session.lost(service)
+        self.node.inbox.put((service, _Token(service, present), self._token))
+
+    def _token(self, tok: "_Token") -> None:
+        self.session.sup.token(tok.service, tok.present)
+        if not tok.present:
+            log.info("orchestrator: %s withdrew its liveliness", tok.service)
 
     def on_pose(self, pose: m.AsapPose) -> None:
         self.session.on_pose(pose)

@@ -18,6 +18,7 @@ GRAPH_FILE = Path(__file__).resolve().parent.parent / "configs" / "services.yaml
 
 KINDS = ("publishes", "subscribes", "serves", "queries", "liveliness", "watches")
 IMPLICIT_PUBLISHES = ("{name}/heartbeat", "{name}/status")   # the node skeleton's own, for every service
+IMPLICIT_LIVELINESS = ("alive/{name}",)                       # likewise: what supervision watches
 
 
 class GraphError(ValueError):
@@ -90,6 +91,7 @@ def _decl(raw: dict, service: bool) -> ServiceDecl:
         lists[kind] = tuple(keys)
     if service:
         lists["publishes"] += tuple(k.format(name=name) for k in IMPLICIT_PUBLISHES)
+        lists["liveliness"] += tuple(k.format(name=name) for k in IMPLICIT_LIVELINESS)
     return ServiceDecl(name=name, entry=raw.get("entry", ""), command=tuple(raw.get("command", ())),
                        doc=raw.get("doc", ""), compose=dict(raw.get("compose") or {}),
                        optional=bool(raw.get("optional", False)), external=tuple(raw.get("external") or ()), **lists)

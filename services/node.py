@@ -66,6 +66,8 @@ class Node:
         ident = identity_of(name)
         self.identity = identity or (ident if ident in IDENTITIES else zconfig.default_identity())
         self.session = zconfig.open_client(connect, self.identity)
+        # withdrawn by Zenoh the moment this process or its link dies: what supervision watches
+        self.liveliness_token(f"alive/{name}")
         self._hb_thread = threading.Thread(target=self._heartbeat_loop, name=f"{name}-heartbeat", daemon=True)
 
     # ------------------------------------------------------------ declarations

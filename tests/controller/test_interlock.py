@@ -66,8 +66,7 @@ def test_each_condition_alone_refuses_and_is_counted(reason):
     d = lock.check(c)
     assert lock.counts[reason] == 2
     assert all(v == 0 for k, v in lock.counts.items() if k != reason)
-    reasons = il.evaluate(il.conditions_from_dict(il.conditions_to_dict(c)))  # the node's re-check: the same
-    assert reasons == [reason]
+    assert il.evaluate(c) == [reason]
 
 
 def test_boundaries():
@@ -99,35 +98,8 @@ def test_several_reasons_at_once_each_counted():
     assert lock.counts[il.BEAM_INVALID] == lock.counts[il.NOT_TREATING] == lock.counts[il.OPERATOR_ENABLE_RELEASED] == 1
 
 
-def test_dict_round_trip():
+def test_conditions_record_holds_plain_types():
     c = good()
     d = il.conditions_to_dict(c)
-    assert il.conditions_from_dict(d) == c
-    assert il.from_dict(d) == c and c.to_dict() == d
-    assert il.evaluate(il.conditions_from_dict(d)) == []
-
-
-def test_recheck_judges_staleness_at_the_given_stamp():
-    c = il.conditions_from_dict(il.conditions_to_dict(good()))
-    assert il.evaluate(c, NOW + 20_000_000) == []
-    assert il.evaluate(c, NOW + 30_000_000) == [il.VISION_STALE]
-
-
-@pytest.mark.parametrize("mutate", [
-    lambda d: d.pop("beam_valid"),
-    lambda d: d.update(beam_valid="yes"),
-    lambda d: d.update(beam_mm=[1.0, 2.0]),
-    lambda d: d.update(target_id=7.5),
-    lambda d: d.update(avoidance_zones=[[[0, 0, 0], float("nan")]]),
-    lambda d: d.update(extra_field=1),
-])
-def test_malformed_conditions_are_refused(mutate):
-    d = il.conditions_to_dict(good())
-    mutate(d)
-    with pytest.raises((ValueError, TypeError, KeyError)):
-        il.conditions_from_dict(d)
-
-
-def test_a_non_dict_is_refused():
-    with pytest.raises((ValueError, TypeError, KeyError)):
-        il.conditions_from_dict(None)
+    assert c.to_dict() == d and d["target_id"] == c.target_id
+    assert all(isinstance(v, (int, float, bool, str, list, type(None))) for v in d.values())

@@ -125,6 +125,13 @@ class _FakeSession:
     def put(self, payload):
         pass
 
+    def liveliness(self):
+        return self
+
+    def declare_token(self, key):
+        self.declared.append(key)
+        return self
+
     def undeclare(self):
         pass
 
@@ -141,11 +148,11 @@ def test_node_refuses_a_key_its_service_does_not_list(monkeypatch):
         with pytest.raises(graph.GraphError, match="device/cmd/goal"):
             vision.subscribe("device/cmd/goal", lambda msg: None)
         with pytest.raises(graph.GraphError, match="device/cmd/laser"):
-            vision.publish("device/cmd/laser", m.LaserFire(stamp_ns=1, target_id=0, beam_error_um=0.0,
-                                                           conditions={}))
+            vision.publish("device/cmd/laser", m.LaserFire(stamp_ns=1, shot_id=1, target_id=0, beam_error_um=0.0))
         with pytest.raises(graph.GraphError, match="lockstep/controller"):
             vision.liveliness_token("lockstep/controller")
-        assert vision.session.declared == ["micron/rig0/device/camera/left"]
+        # its own liveliness token (every node holds one), then the one subscription allowed
+        assert vision.session.declared == ["micron/rig0/alive/vision", "micron/rig0/device/camera/left"]
     finally:
         vision.close()
     probe = node_mod.Node("probe")          # not a service of the graph: unchecked

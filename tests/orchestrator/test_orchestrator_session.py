@@ -59,7 +59,7 @@ class RigScript:
         raise AssertionError(f"the script never satisfied the wait for {what}")
 
     def alive(self, service):
-        return service == "scoring" and self.scoring
+        return service != "scoring" or self.scoring
 
     def state_changed(self):
         pass
@@ -157,11 +157,13 @@ def test_pause_in_treatment_holds_the_motion_and_the_laser_and_resume_goes_on(tm
     rig = RigScript(lambda io: Session(io, CFG), operator)
     assert rig.session.run(_start(tmp_path)) == "done"
     after_pause = rig.sent[seen["paused"]:seen["resumed"]]
-    kinds = [(r, getattr(p, "kind", None), getattr(p, "laser_armed", None)) for r, p in after_pause]
+    kinds = [(r, getattr(p, "kind", None), getattr(p, "permitted", None)) for r, p in after_pause]
     # the laser's permission goes first, then the controller holds the program where it is
-    assert kinds[:2] == [("device/cmd/enable", None, False), ("controller/cmd", "pause", None)]
-    after_resume = [(r, getattr(p, "kind", None), getattr(p, "laser_armed", None)) for r, p in rig.sent[seen["resumed"]:]]
-    assert after_resume[:2] == [("controller/cmd", "resume", None), ("device/cmd/enable", None, True)]
+    assert kinds[:2] == [("device/cmd/permit", None, False), ("controller/cmd", "pause", None)]
+    after_resume = [(r, getattr(p, "kind", None), getattr(p, "permitted", None)) for r, p in rig.sent[seen["resumed"]:]]
+    assert after_resume[:2] == [("controller/cmd", "resume", None), ("device/cmd/permit", None, True)]
+    grants = {p.grant_id for r, p in rig.sent if r == "device/cmd/permit" and p.permitted}
+    assert len(grants) == 2        # resuming takes a new grant: the paused one is dead at the device
     # no new treatment was sent: the paused one went on
     assert [p.kind for r, p in rig.sent if r == "controller/cmd"].count("treat") == 1
     assert rig.session.phases.phase == "done"

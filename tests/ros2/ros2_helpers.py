@@ -121,10 +121,12 @@ def make_recording(path: Path, n_poses: int = 200, seed: int = 0) -> Recorded:
                           m.Goal(stamp_ns=stamp, tip_mm=tip, rcm_mm=tip - 30.0 * d, offset_mm=OFFSET_MM, hold=False,
                                  commands=0)))
     end = items[-1][0] + 1_000_000
-    items.append((end, "device/laser/event", m.LaserEvent(stamp_ns=end, target_id=0, fired=True, burn_id=0,
-                                                          pulse_ns=100_000_000, refusals=[])))
-    items.append((end, "device/laser/event", m.LaserEvent(stamp_ns=end, target_id=1, fired=False, burn_id=-1,
-                                                          pulse_ns=0, refusals=["beam_invalid"])))
+    items.append((end, "device/laser/event", m.LaserEvent(stamp_ns=end, shot_id=1, target_id=0, fired=True,
+                                                          burn_id=0, pulse_ns=100_000_000, refusals=[],
+                                                          check_error_um=5.0)))
+    items.append((end, "device/laser/event", m.LaserEvent(stamp_ns=end, shot_id=2, target_id=1, fired=False,
+                                                          burn_id=-1, pulse_ns=0, refusals=["beam_invalid"],
+                                                          check_error_um=250.0)))
     score = m.Score(plan_id=1, summary={"planned": 3, "burnt": 1}, image_summary={}, postop_png="", targets=[
         m.TargetScore(target_id=0, target_mm=targets[0].p_mm, burn_mm=last.beam_mm + 0.01, burn_uv_mm=last.beam_mm[:2],
                       burnt=True, error_um=42.0, image_error_um=45.0)])
