@@ -42,7 +42,7 @@ ONLY_WRITERS = (
     ("device/asap/**", {"device"}), ("device/camera/**", {"device"}), ("device/laser/**", {"device"}),
     ("device/status", {"device"}), ("sim/truth/**", {"device"}),
     ("device/cmd/goal", {"controller"}), ("device/cmd/laser", {"controller"}),
-    ("device/cmd/enable", {"controller", "orchestrator"}),   # both arming voices share it until they split:
+    ("device/cmd/enable", {"controller"}),   # the servo; the laser arms by two leases:
     ("device/cmd/arm", {"controller"}), ("device/cmd/permit", {"orchestrator"}), ("device/cmd/plan", {"orchestrator"}),
     ("session/state", {"orchestrator"}), ("session/plan", {"orchestrator"}), ("controller/cmd", {"orchestrator"}),
     ("sim/cmd/reset", {"orchestrator"}),
@@ -115,7 +115,8 @@ def check(gs: list[Grant]) -> None:
                 problems.append(f"{g.identity} subscribes to {key} (only {', '.join(sorted(allowed))} may)")
     for g in gs:
         if g.identity in READ_ONLY and g.kind in ("publishes", "serves", "liveliness"):
-            own = {f"{s}/{t}" for s in _services_of(g.identity) for t in ("heartbeat", "status")}
+            own = {f"{s}/{t}" for s in _services_of(g.identity) for t in ("heartbeat", "status")} | \
+                {f"alive/{s}" for s in _services_of(g.identity)}
             extra = [k for k in g.keys if k not in own]
             if extra:
                 problems.append(f"{g.identity} is read-only but {g.kind} {extra}")

@@ -54,12 +54,16 @@ def wait_for(cond, timeout_s: float = 8.0) -> bool:
     return cond()
 
 
-def enable(armed: bool, source: str) -> bytes:
-    return m.DeviceEnable(stamp_ns=1, enabled=True, laser_armed=armed, source=source).encode()
+def arm() -> bytes:
+    return m.ArmRequest(stamp_ns=1, armed=True, program_id=1).encode()
 
 
-def fire() -> bytes:
-    return m.LaserFire(stamp_ns=1, target_id=0, beam_error_um=1.0, conditions={"all": True}).encode()
+def permit() -> bytes:
+    return m.SessionPermit(stamp_ns=1, grant_id=1, permitted=True, operator_enable=True, reason="forged").encode()
+
+
+def fire(shot: int = 1) -> bytes:
+    return m.LaserFire(stamp_ns=1, shot_id=shot, target_id=0, beam_error_um=1.0).encode()
 
 
 def command(what: str) -> bytes:
@@ -94,7 +98,7 @@ def test_no_credentials_and_a_wrong_password_are_refused(endpoint, launch, tmp_p
 def test_the_monitors_commands_are_dropped_while_its_subscriptions_work(endpoint, launch, tmp_path, capsys):
     la = launch(only=["hardware_sim"], env={"MICRON_CLOCK": "realtime"})
     assert "hardware_sim" in wait_for_services(["hardware_sim"], endpoint, timeout_s=45), service_logs(tmp_path)
-    device_in = Inbox(endpoint, "device", "device/cmd/enable", "device/cmd/laser")   # what the device would get
+    device_in = Inbox(endpoint, "device", "device/cmd/arm", "device/cmd/permit", "device/cmd/laser")   # the device's view
     orch_in = Inbox(endpoint, "orchestrator", "session/cmd")
     burns = Inbox(endpoint, "scoring", "sim/truth/burn")
     events = Inbox(endpoint, "controller", "device/laser/event")
@@ -106,29 +110,31 @@ def test_the_monitors_commands_are_dropped_while_its_subscriptions_work(endpoint
     try:
         settle()
         for _ in range(5):
-            monitor.put(f"{NS}/device/cmd/enable", enable(True, "controller"))        # the arm request
-            monitor.put(f"{NS}/device/cmd/enable", enable(True, "orchestrator"))      # the permit
+            monitor.put(f"{NS}/device/cmd/arm", arm())          # the controller's arming channel
+            monitor.put(f"{NS}/device/cmd/permit", permit())    # the session's
             monitor.put(f"{NS}/device/cmd/laser", fire())
             monitor.put(f"{NS}/session/cmd", command("start"))
             time.sleep(0.05)
         settle(1.0)
-        assert device_in.got == {"device/cmd/enable": [], "device/cmd/laser": []}
+        assert device_in.got == {"device/cmd/arm": [], "device/cmd/permit": [], "device/cmd/laser": []}
         assert orch_in.got["session/cmd"] == []
         assert burns.got["sim/truth/burn"] == [] and events.got["device/laser/event"] == []
         # the same keys from the identities that own them do arrive: the check can fail
         controller.put(f"{NS}/device/cmd/laser", fire())
-        orchestrator.put(f"{NS}/device/cmd/enable", enable(False, "orchestrator"))
+        controller.put(f"{NS}/device/cmd/arm", arm())
+        orchestrator.put(f"{NS}/device/cmd/permit", permit())
         orchestrator.put(f"{NS}/session/state", b"state")
         cli.put(f"{NS}/session/cmd", command("abort"))
-        assert wait_for(lambda: device_in.got["device/cmd/laser"] and device_in.got["device/cmd/enable"]
+        assert wait_for(lambda: device_in.got["device/cmd/laser"] and device_in.got["device/cmd/permit"]
+                        and device_in.got["device/cmd/arm"]
                         and orch_in.got["session/cmd"] and monitor_sees.got["session/state"]
                         and monitor_sees.got["device/status"]), (device_in.got.keys(), orch_in.got, monitor_sees.got.keys())
-        assert len(device_in.got["device/cmd/laser"]) == 1 and len(device_in.got["device/cmd/enable"]) == 1
+        assert [len(device_in.got[k]) for k in ("device/cmd/arm", "device/cmd/permit", "device/cmd/laser")] == [1, 1, 1]
         assert len(orch_in.got["session/cmd"]) == 1
         assert monitor_sees.got["session/state"] == [b"state"]
         refused = router_refusals(endpoint, 3.0)
         assert refused is not None
-        for k in ("device/cmd/enable", "device/cmd/laser", "session/cmd"):
+        for k in ("device/cmd/arm", "device/cmd/permit", "device/cmd/laser", "session/cmd"):
             assert refused.get(f"monitor put {NS}/{k}", 0) >= 5, refused
         from orchestrator.cli.app import main as micron
         assert micron(["status", "--endpoint", endpoint]) == 0
