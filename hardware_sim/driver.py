@@ -28,11 +28,11 @@ class SimDriver(Driver):
     def on_configure(self, config: dict[str, Any]) -> Result:
         return self.reset(config.get("scenario", "clamped"), int(config.get("seed", 1)))
 
-    def reset(self, scenario: str, seed: int) -> Result:
+    def reset(self, scenario: str, seed: int, fidelity: str = "ideal") -> Result:
         try:
-            self.world = World.from_scenario(scenario, seed=seed)
+            self.world = World.from_scenario(scenario, seed=seed, fidelity=fidelity)
         except (FileNotFoundError, ValueError, KeyError) as exc:
-            self.detail = f"cannot build scenario {scenario!r}: {exc}"
+            self.detail = f"cannot build scenario {scenario!r} ({fidelity} rig): {exc}"
             return Result.ERROR
         self.scenario, self.seed = scenario, seed
         self.seq = 0

@@ -9,6 +9,11 @@ parametrisation: what the microscope sees top-down at rest, and what the post-op
 Eye motion (assumption, FIGURES has no figure): rotation about a pivot fixed in the eye (the sphere's
 centre; the plane's origin) by a slow drift (two sinusoids per axis) plus quick minimum-jerk moves at
 random intervals, all seeded.
+
+On the realistic rig (realism `cockle`) the paper slide is cockled: its eye-frame height is
+z_e = h(u, v), two seeded sinusoidal waves, each of half `amplitude_um` (so at most `amplitude_um` off),, not the plane the
+software fits. Rays meet it by a fixed-point iteration on the height (its slope is a few
+hundredths, so three steps reach well under a nanometre); its normal is taken as the plane's.
 """
 from __future__ import annotations
 
@@ -19,7 +24,7 @@ import numpy as np
 
 from . import streams
 from .geometry import rotvec_to_matrix, unit
-from .params import EyeMotionParams, EyeParams
+from .params import CockleParams, EyeMotionParams, EyeParams
 
 
 def min_jerk(tau: float) -> float:
@@ -102,9 +107,15 @@ class EyePose:
 class Eye:
     """Plane (`kind='plane'`) or sphere (`kind='sphere'`) surface with its motion."""
 
-    def __init__(self, p: EyeParams, seed: int):
+    def __init__(self, p: EyeParams, seed: int, cockle: CockleParams | None = None):
         self.p = p
         self.kind = p.kind
+        self._cockle = None
+        if cockle is not None and cockle.enabled and p.kind == "plane":
+            g = streams.rng(seed, "cockle")
+            ang = g.uniform(0.0, 2.0 * math.pi, 2)
+            k = np.stack([np.cos(ang), np.sin(ang)], axis=1) * (2.0 * math.pi / np.asarray(cockle.wavelength_mm))[:, None]
+            self._cockle = (cockle.amplitude_um * 1e-3, k, g.uniform(0.0, 2.0 * math.pi, 2))
         self.radius_mm = p.sphere_radius_mm
         origin = np.asarray(p.origin_mm, dtype=np.float64)
         if self.kind == "plane":
@@ -140,10 +151,22 @@ class Eye:
 
     # --- surface in the eye frame -----------------------------------------------------------------
 
+    @property
+    def has_height(self) -> bool:
+        return self._cockle is not None
+
+    def height_mm(self, uv: np.ndarray) -> np.ndarray:
+        """The slide's height off its plane at surface (u, v) (zero unless cockled)."""
+        uv = np.asarray(uv, dtype=np.float64)
+        if self._cockle is None:
+            return np.zeros(uv.shape[:-1])
+        amp, k, ph = self._cockle
+        return 0.5 * amp * np.sin(uv @ k.T + ph).sum(axis=-1)
+
     def uv_to_eye(self, uv: np.ndarray) -> np.ndarray:
         uv = np.asarray(uv, dtype=np.float64)
         if self.kind == "plane":
-            z = np.zeros(uv.shape[:-1])
+            z = self.height_mm(uv)
         else:
             r = self.radius_mm
             z = r - np.sqrt(r * r - (uv ** 2).sum(axis=-1))
@@ -161,6 +184,10 @@ class Eye:
             if abs(d_e[2]) < 1e-12:
                 return None
             s = -o_e[2] / d_e[2]
+            if self._cockle is not None:
+                for _ in range(3):
+                    X = o_e + s * d_e
+                    s = (float(self.height_mm(X[:2])) - o_e[2]) / d_e[2]
         else:
             oc = o_e - self.pivot_e
             b = float(oc @ d_e)

@@ -18,7 +18,7 @@ import math
 import numpy as np
 from scipy.linalg import expm
 
-from .geometry import minimal_rotvec, rotvec_to_matrix
+from .geometry import matrix_to_rotvec, minimal_rotvec, rotvec_to_matrix
 from .params import ManipulatorParams
 
 
@@ -130,5 +130,100 @@ class Manipulator:
         if not self.active and float(np.abs(y - u).max()) < 1e-12 and float(np.abs(v).max()) < 1e-9:
             self.y, self.v, self.at_rest = u.copy(), np.zeros(6), True
             self.R_rel, self.p_rel = self.R_n.copy(), self.p_n.copy()
+        else:
+            self.at_rest = False
+
+
+class StewartManipulator(Manipulator):
+    """The same pose solve, driven by a Gough-Stewart platform of six linear motors (realism `stewart`).
+
+    Joints: b_i on a circle of the handle (radius base_radius_mm, `joint_height_mm` below the neutral
+    platform origin, pairs `base_spread_deg` apart) and q_i on the tool mount (platform_radius_mm,
+    pairs `platform_spread_deg` apart, rotated 60 deg from the base pairs). Each tick: the setpoint
+    pose's leg lengths (inverse kinematics), each motor's own loop toward its length (first order at
+    `loop_bandwidth_hz`, no motion inside the deadband, limited in speed and acceleration, stuck from
+    rest until the command exceeds the breakaway speed, within +-stroke/2 of neutral), then the pose
+    those lengths give (forward kinematics: one Newton step from the last pose, exact to well under
+    a nanometre at these per-tick changes). The tip's reachable speed therefore depends on the pose.
+    """
+
+    def __init__(self, p: ManipulatorParams, s, dt_s: float, R_n: np.ndarray, p_n: np.ndarray,
+                 true_offset_mm: np.ndarray, nominal_offset_mm: np.ndarray):
+        super().__init__(p, dt_s, R_n, p_n, true_offset_mm, nominal_offset_mm)
+        self.s = s
+        self.dt_s = dt_s
+        tb = np.radians([k * 120.0 + sgn * 0.5 * s.base_spread_deg for k in range(3) for sgn in (-1, 1)])
+        tp = np.radians([k * 120.0 + 60.0 + sgn * 0.5 * s.platform_spread_deg for k in range(3) for sgn in (1, -1)])
+        tp = np.roll(tp, 1)  # leg i joins base joint i to the nearest mount joint of the neighbouring pair
+        # handle frame: the neutral platform origin is p_n; the base circle lies joint_height_mm below it
+        self.b = np.stack([s.base_radius_mm * np.cos(tb), s.base_radius_mm * np.sin(tb),
+                           np.full(6, -s.joint_height_mm)], axis=1) @ self.R_n.T + self.p_n
+        self.q = np.stack([s.platform_radius_mm * np.cos(tp), s.platform_radius_mm * np.sin(tp), np.zeros(6)], axis=1)
+        self.L0 = self.leg_lengths(self.p_n, self.R_n)
+        self.L = self.L0.copy()
+        self.Ldot = np.zeros(6)
+        self.half_stroke = 0.5 * s.stroke_mm
+        self.k_loop = 2.0 * math.pi * s.loop_bandwidth_hz
+        self.stroke_hit = False
+        self._J = np.empty((6, 6))
+        self._k = 0
+
+    def leg_lengths(self, p_rel: np.ndarray, R_rel: np.ndarray) -> np.ndarray:
+        legs = p_rel + self.q @ R_rel.T - self.b
+        return np.sqrt(np.einsum("ij,ij->i", legs, legs))
+
+    def _forward(self, L: np.ndarray) -> None:
+        """One Newton step of the forward kinematics from the current pose toward leg lengths L."""
+        R = self.R_rel
+        a = self.q @ R.T
+        legs = self.p_rel + a - self.b
+        lens = np.sqrt(np.einsum("ij,ij->i", legs, legs))
+        n = legs / lens[:, None]
+        J = self._J
+        J[:, :3] = n                            # dL / d(p, rotation increment in the handle frame)
+        J[:, 3] = a[:, 1] * n[:, 2] - a[:, 2] * n[:, 1]
+        J[:, 4] = a[:, 2] * n[:, 0] - a[:, 0] * n[:, 2]
+        J[:, 5] = a[:, 0] * n[:, 1] - a[:, 1] * n[:, 0]
+        dx = np.linalg.solve(J, L - lens)
+        wx, wy, wz = dx[3], dx[4], dx[5]
+        # a rotation increment of micro-radians: first order, re-orthonormalised now and then
+        R = R + np.array([[0.0, -wz, wy], [wz, 0.0, -wx], [-wy, wx, 0.0]]) @ R
+        self._k += 1
+        if self._k % 500 == 0:
+            u, _, vt = np.linalg.svd(R)
+            R = u @ vt
+        self.R_rel = R
+        self.p_rel = self.p_rel + dx[:3]
+
+    def step(self, R_h: np.ndarray, p_h: np.ndarray) -> None:
+        if self.active:
+            u, clipped = self.desired(R_h, p_h)
+        else:
+            if self.at_rest:
+                self.saturated = False
+                return
+            u, clipped = self.neutral_u, False
+        s, dt = self.s, self.dt_s
+        target = self.leg_lengths(u[:3], rotvec_to_matrix(u[3:]) @ self.R_n)
+        err = target - self.L
+        v_cmd = np.clip(self.k_loop * err, -s.max_speed_mm_s, s.max_speed_mm_s)
+        v_cmd[np.abs(err) < s.deadband_um * 1e-3] = 0.0
+        stuck = (self.Ldot == 0.0) & (np.abs(v_cmd) < s.breakaway_speed_mm_s)
+        v_cmd[stuck] = 0.0
+        dv = np.clip(v_cmd - self.Ldot, -s.max_accel_mm_s2 * dt, s.max_accel_mm_s2 * dt)
+        v = self.Ldot + dv
+        # a motor whose command reverses or stops halts at once (the friction drive holds)
+        v[(v_cmd == 0.0) | (np.sign(v) != np.sign(v_cmd))] = 0.0
+        L = self.L + v * dt
+        lo, hi = self.L0 - self.half_stroke, self.L0 + self.half_stroke
+        self.stroke_hit = bool(np.any((L < lo) | (L > hi)))
+        L = np.clip(L, lo, hi)
+        v[(L == lo) | (L == hi)] = 0.0
+        self.L, self.Ldot = L, v
+        if np.any(v):
+            self._forward(L)
+        self.saturated = clipped or self.stroke_hit
+        if not self.active and not np.any(v) and float(np.abs(target - L).max()) < s.deadband_um * 1e-3:
+            self.at_rest = True
         else:
             self.at_rest = False

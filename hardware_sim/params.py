@@ -19,6 +19,8 @@ from typing import Any, Mapping
 
 import yaml
 
+from .fidelity import EFFECTS, FIDELITIES, parse_fidelity  # noqa: F401 (re-exported)
+
 SCENARIO_DIR = Path(__file__).resolve().parent.parent / "configs" / "scenarios"
 
 Vec2 = tuple[float, float]
@@ -210,6 +212,126 @@ class LaserParams:
     spot_diameter_um: float
 
 
+# ------------------------------------------------------------------------ the hidden rig (realism)
+# What a real rig would not tell the software. Read only here and in the models of hardware_sim;
+# tests/foundation/test_fidelity_isolation.py proves no service or orchestrator file names them.
+
+
+@dataclass(frozen=True)
+class BentFibreParams:
+    enabled: bool
+    arc_ratio: float
+
+
+@dataclass(frozen=True)
+class AsapFieldErrorParams:
+    enabled: bool
+    amplitude_um: float
+    wavelength_mm: float
+
+
+@dataclass(frozen=True)
+class AsapColouredNoiseParams:
+    enabled: bool
+    corr_time_s: float
+
+
+@dataclass(frozen=True)
+class AsapLatencyParams:
+    enabled: bool
+    latency_ms: float
+
+
+@dataclass(frozen=True)
+class StewartParams:
+    enabled: bool
+    base_radius_mm: float
+    platform_radius_mm: float
+    base_spread_deg: float
+    platform_spread_deg: float
+    joint_height_mm: float
+    stroke_mm: float
+    max_speed_mm_s: float
+    max_accel_mm_s2: float
+    loop_bandwidth_hz: float
+    deadband_um: float
+    breakaway_speed_mm_s: float
+
+
+@dataclass(frozen=True)
+class DistortionParams:
+    enabled: bool
+    corner_shift_px: Vec2          # (left, right) radial shift at the image corner, barrel < 0
+    tangential_px: Vec2            # (left, right) decentring shift at the corner
+
+
+@dataclass(frozen=True)
+class DefocusParams:
+    enabled: bool
+    blur_px_per_mm: float
+    depth_of_field_mm: float
+
+
+@dataclass(frozen=True)
+class MotionBlurParams:
+    enabled: bool
+    samples: int
+
+
+@dataclass(frozen=True)
+class FrameTimingParams:
+    enabled: bool
+    content_lag_ms: float
+    drop_probability: float
+
+
+@dataclass(frozen=True)
+class CockleParams:
+    enabled: bool
+    amplitude_um: float
+    wavelength_mm: Vec2
+
+
+@dataclass(frozen=True)
+class LaserRealismParams:
+    enabled: bool
+    treatment_offset_um: float
+    trigger_latency_ms: float
+    spot_size_cv: float
+    spot_ellipticity: float
+
+
+@dataclass(frozen=True)
+class LooksParams:
+    enabled: bool
+    glare_gain: float
+    fibre_glow: float
+    bevel_deg: float
+    speckle_contrast: float
+    halo_fraction: float
+    halo_sigma_factor: float
+
+
+@dataclass(frozen=True)
+class RealismParams:
+    bent_fibre: BentFibreParams
+    asap_field_error: AsapFieldErrorParams
+    asap_coloured_noise: AsapColouredNoiseParams
+    asap_latency: AsapLatencyParams
+    stewart: StewartParams
+    distortion: DistortionParams
+    defocus: DefocusParams
+    motion_blur: MotionBlurParams
+    frame_timing: FrameTimingParams
+    cockle: CockleParams
+    laser: LaserRealismParams
+    looks: LooksParams
+
+
+if tuple(f.name for f in dataclasses.fields(RealismParams)) != EFFECTS:
+    raise AssertionError("hardware_sim.fidelity.EFFECTS must list RealismParams' fields in order")
+
+
 @dataclass(frozen=True)
 class SimParams:
     time: TimeParams
@@ -223,6 +345,7 @@ class SimParams:
     cameras: CamerasParams
     render: RenderParams
     laser: LaserParams
+    realism: RealismParams
 
 
 # ------------------------------------------------------------------------------------------ loading
@@ -246,15 +369,36 @@ def scenario_path(name_or_path: str | Path) -> Path:
     return SCENARIO_DIR / f"{name_or_path}.yaml"
 
 
-def load_scenario(name_or_path: str | Path) -> dict[str, Any]:
-    """The whole scenario document, with its `extends` chain merged (all top-level keys kept)."""
+FIDELITY_DIR = SCENARIO_DIR / "fidelity"
+def fidelity_overrides(spec: str) -> dict[str, Any]:
+    """The `sim:` overlay of a fidelity spec: its profile's `realism:` plus the switches it turns off."""
+    name, off = parse_fidelity(spec)
+    doc = _load_doc(FIDELITY_DIR / f"{name}.yaml")
+    sim = copy.deepcopy(doc.get("sim") or {})
+    for effect in off:
+        sim.setdefault("realism", {}).setdefault(effect, {})["enabled"] = False
+    return sim
+
+
+def load_scenario(name_or_path: str | Path, fidelity: str = "ideal") -> dict[str, Any]:
+    """The whole scenario document, with its `extends` chain merged (all top-level keys kept) and the
+    fidelity profile (configs/scenarios/fidelity/) merged over its `sim:` section. The library's
+    default is `ideal` (the unit tests' world); sessions choose with `--fidelity` (CLI default
+    realistic)."""
+    doc = _load_doc(name_or_path)
+    doc["sim"] = deep_merge(doc.get("sim") or {}, fidelity_overrides(fidelity))
+    doc["fidelity"] = str(fidelity)
+    return doc
+
+
+def _load_doc(name_or_path: str | Path) -> dict[str, Any]:
     path = scenario_path(name_or_path)
     with open(path, encoding="utf-8") as f:
         doc = yaml.safe_load(f) or {}
     parent = doc.pop("extends", None)
     if parent:
         ppath = scenario_path(path.parent / (parent if str(parent).endswith((".yaml", ".yml")) else f"{parent}.yaml"))
-        doc = deep_merge(load_scenario(ppath), doc)
+        doc = deep_merge(_load_doc(ppath), doc)
     return doc
 
 
@@ -315,8 +459,9 @@ def sim_params(doc: Mapping[str, Any], overrides: Mapping[str, Any] | None = Non
     return p
 
 
-def load_sim_params(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None) -> SimParams:
-    return sim_params(load_scenario(name_or_path), overrides)
+def load_sim_params(name_or_path: str | Path, overrides: Mapping[str, Any] | None = None,
+                    fidelity: str = "ideal") -> SimParams:
+    return sim_params(load_scenario(name_or_path, fidelity), overrides)
 
 
 def _validate(p: SimParams) -> None:

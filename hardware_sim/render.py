@@ -7,6 +7,13 @@ microscope with mild vignetting; the aiming beam adds a Gaussian footprint (the 
 where it meets the surface) scaled by the local albedo, so it is dim on a burn; the probe shaft
 occludes what is behind it; the laser flash saturates the frame; sensor noise is seeded by
 (seed, camera, frame) only.
+
+On the realistic rig (realism effects, each switchable): the beam is averaged over its positions
+during the exposure (`motion_blur`), speckled and given a scatter halo (`looks`); the probe shows
+stronger glare, a glowing fibre end and a bevelled end face (`looks`) and is blurred by its height
+above the focal plane, the surface (`defocus`); the finished image is warped by the lens's
+distortion (`distortion`, OpenCV's radial-tangential model, by cv2.remap with a map built once);
+the slide's cockle moves the beam's footprint (`cockle`, through Eye.height_mm).
 """
 from __future__ import annotations
 
@@ -20,7 +27,7 @@ from . import streams
 from .cameras import Camera
 from .eye import Eye, EyePose
 from .geometry import ray_sphere_batch
-from .params import RenderParams
+from .params import RealismParams, RenderParams
 from .texture import SurfaceTexture
 
 
@@ -33,6 +40,7 @@ class FrameState:
     beam_dir: np.ndarray
     beam_hit_mm: np.ndarray | None
     saturated: bool
+    beam_samples: tuple = ()    # (tip, direction) over the exposure, for motion blur ('' : none)
 
 
 @dataclass(frozen=True)
@@ -68,10 +76,50 @@ class PostopMapping:
                          (self.origin_uv_mm[1] - uv[..., 1]) / self.mm_per_px], axis=-1)
 
 
+def distortion_map(cam: Camera, p, ci: int) -> tuple[np.ndarray, np.ndarray]:
+    """remap() maps: for each pixel of the distorted image, where it lies in the pinhole image.
+
+    The coefficients come from the shift at the image corner: k1 = shift / (f r_c^3) with r_c the
+    corner's normalised radius; p1 = p2 = tangential / (3 f r_c^2) (about that shift at the corner).
+    """
+    f = cam.focal_px
+    cx, cy = cam.K[0, 2], cam.K[1, 2]
+    r_c = math.hypot(max(cx, cam.width_px - cx), max(cy, cam.height_px - cy)) / f
+    k1 = p.corner_shift_px[ci] / (f * r_c ** 3)
+    t = p.tangential_px[ci] / (3.0 * f * r_c ** 2)
+    dist = np.array([k1, 0.0, t, t, 0.0])
+    u, v = np.meshgrid(np.arange(cam.width_px, dtype=np.float64), np.arange(cam.height_px, dtype=np.float64))
+    pts = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+    und = cv2.undistortPoints(pts, cam.K, dist, None, cam.K)
+    und = und.reshape(cam.height_px, cam.width_px, 2).astype(np.float32)
+    # fixed-point maps: remap runs several times faster on them (1/32 px interpolation steps)
+    return cv2.convertMaps(np.ascontiguousarray(und[..., 0]), np.ascontiguousarray(und[..., 1]), cv2.CV_16SC2)
+
+
+def distort_points(cam: Camera, p, ci: int, uv: np.ndarray) -> np.ndarray:
+    """Where pinhole pixels land in the distorted image (for tests and truth overlays)."""
+    f = cam.focal_px
+    cx, cy = cam.K[0, 2], cam.K[1, 2]
+    r_c = math.hypot(max(cx, cam.width_px - cx), max(cy, cam.height_px - cy)) / f
+    k1 = p.corner_shift_px[ci] / (f * r_c ** 3)
+    t = p.tangential_px[ci] / (3.0 * f * r_c ** 2)
+    x = (np.asarray(uv, float) - [cx, cy]) / f
+    r2 = (x ** 2).sum(axis=-1, keepdims=True)
+    xd = x * (1 + k1 * r2)
+    xd[..., 0:1] += 2 * t * x[..., 0:1] * x[..., 1:2] + t * (r2 + 2 * x[..., 0:1] ** 2)
+    xd[..., 1:2] += t * (r2 + 2 * x[..., 1:2] ** 2) + 2 * t * x[..., 0:1] * x[..., 1:2]
+    return xd * f + [cx, cy]
+
+
 class Renderer:
     def __init__(self, p: RenderParams, cameras: tuple[Camera, Camera], eye: Eye, texture: SurfaceTexture,
-                 shaft_diameter_mm: float, seed: int):
+                 shaft_diameter_mm: float, seed: int, realism: RealismParams | None = None):
         self.p = p
+        self.rz = realism
+        self._looks = realism.looks if realism is not None and realism.looks.enabled else None
+        self._defocus = realism.defocus if realism is not None and realism.defocus.enabled else None
+        self._maps = ([distortion_map(c, realism.distortion, i) for i, c in enumerate(cameras)]
+                      if realism is not None and realism.distortion.enabled else None)
         self.cameras = cameras
         self.eye = eye
         self.texture = texture
@@ -145,18 +193,40 @@ class Renderer:
         X = st.beam_hit_mm
         ub, vb = cam.project(X)
         sigma_mm = self.p.beam.sigma_um * 1e-3
-        # 5 sigma, stretched by up to 1/cos(incidence) on the oblique surface
-        half = int(math.ceil(5.0 * sigma_mm * cam.focal_px / float(cam.depth(X)) * 1.4)) + 2
+        # 5 sigma (or the halo's 3), stretched by up to 1/cos(incidence) on the oblique surface, plus the
+        # beam's travel during the exposure
+        reach = 5.0 if self._looks is None else max(5.0, 3.0 * self._looks.halo_sigma_factor)
+        half = int(math.ceil(reach * sigma_mm * cam.focal_px / float(cam.depth(X)) * 1.4)) + 2
+        hits = [s[2] for s in st.beam_samples if s[2] is not None]
+        if hits:
+            half += int(math.ceil(float(np.linalg.norm(cam.project(np.asarray(hits)) - np.array([ub, vb]), axis=1).max())))
         u0, u1 = max(0, int(ub) - half), min(cam.width_px, int(ub) + half + 1)
         v0, v1 = max(0, int(vb) - half), min(cam.height_px, int(vb) + half + 1)
         if u0 >= u1 or v0 >= v1:
             return
         P = self._surface_points(ci, st.eye_pose, u0, v0, u1, v1)
-        D = P - st.tip_mm
-        along = D @ st.beam_dir
-        perp2 = np.einsum("...i,...i->...", D, D) - along * along
-        irr = np.exp(-perp2 / (2.0 * sigma_mm * sigma_mm)).astype(np.float32)
-        irr[along < 0] = 0.0
+        if self.eye.has_height:  # the cockled slide: the footprint falls on the true height
+            n, pose = st.eye_pose.R_we[:, 2], st.eye_pose
+            P = P + self.eye.height_mm(pose.to_eye(P)[..., :2])[..., None] * n
+        samples = st.beam_samples or ((st.tip_mm, st.beam_dir, X),)
+        irr = np.zeros(P.shape[:2], np.float32)
+        lk = self._looks
+        for tip, d, *_ in samples:
+            D = P - tip
+            along = D @ d
+            perp2 = np.einsum("...i,...i->...", D, D) - along * along
+            one = np.exp(-perp2 / (2.0 * sigma_mm * sigma_mm))
+            if lk is not None:  # scatter in the paper: a wide, faint halo around the core
+                s2 = (lk.halo_sigma_factor * sigma_mm) ** 2
+                one = one + lk.halo_fraction / lk.halo_sigma_factor ** 2 * np.exp(-perp2 / (2.0 * s2))
+            one[along < 0] = 0.0
+            irr += one.astype(np.float32)
+        irr *= np.float32(1.0 / len(samples))
+        if lk is not None and lk.speckle_contrast > 0:  # speckle: grains ~ a pixel, new each frame
+            g = streams.rng(self.seed, "speckle", ci, st.frame_index)
+            sp = cv2.GaussianBlur(g.standard_normal(irr.shape).astype(np.float32), (0, 0), 0.8)
+            sp *= np.float32(lk.speckle_contrast / (float(sp.std()) + 1e-6))
+            irr *= np.maximum(0.0, 1.0 + sp)
         alb[v0:v1, u0:u1] *= 1.0 + irr[..., None] * self._beam_col
 
     # ------------------------------------------------------------------------------------ tool
@@ -180,6 +250,8 @@ class Renderer:
         view = (T - cam.C) / np.linalg.norm(T - cam.C)
         minor = 0.5 * w0 * abs(float(view @ d))
         pts_all = np.vstack([quad, p0[None] - e[None] * minor])
+        if self._looks is not None and self._looks.bevel_deg > 0:
+            pts_all = np.vstack([pts_all, p0[None] - e[None] * (w0 / math.tan(math.radians(max(self._looks.bevel_deg, 5.0))) * 0.25 + 2)])
         lo = np.floor(pts_all.min(axis=0)).astype(int) - 2
         hi = np.ceil(pts_all.max(axis=0)).astype(int) + 3
         x0, y0 = max(0, lo[0]), max(0, lo[1])
@@ -195,6 +267,25 @@ class Renderer:
         ang = math.degrees(math.atan2(e[1], e[0]))
         cv2.ellipse(mask, (int(c[0]), int(c[1])), (int(round(minor * k)), int(round(0.5 * w0 * k))), ang, 0, 360,
                     255, -1, cv2.LINE_AA, sh)
+        lk = self._looks
+        if lk is not None and lk.bevel_deg > 0:
+            # the bevelled end: the face's far half cut back along the shaft by tan(bevel) of the width
+            # seen from the side: one edge of the shaft runs on past the other to a point
+            cut = w0 / math.tan(math.radians(max(lk.bevel_deg, 5.0))) * 0.25
+            tri = np.array([p0 + nrm * w0 / 2, p0 - nrm * w0 / 2, p0 + nrm * w0 / 2 - e * cut])
+            cv2.fillConvexPoly(mask, np.round((tri - off) * k).astype(np.int32), 255, cv2.LINE_AA, sh)
+        blur = 0.0
+        if self._defocus is not None:  # height of the tip above the focal plane (the surface below it)
+            hit = st.beam_hit_mm if st.beam_hit_mm is not None else T
+            dz = abs(float(cam.depth(hit)) - z0)
+            blur = self._defocus.blur_px_per_mm * max(0.0, dz - 0.5 * self._defocus.depth_of_field_mm)
+        if blur > 0.3:
+            pad = int(math.ceil(3.0 * blur)) + 1
+            x0p, y0p = max(0, x0 - pad), max(0, y0 - pad)
+            x1p, y1p = min(cam.width_px, x1 + pad), min(cam.height_px, y1 + pad)
+            big = np.zeros((y1p - y0p, x1p - x0p), np.uint8)
+            big[y0 - y0p:y0 - y0p + mask.shape[0], x0 - x0p:x0 - x0p + mask.shape[1]] = mask
+            mask, x0, y0, x1, y1, off = big, x0p, y0p, x1p, y1p, np.array([x0p, y0p], float)
         rr, cc = np.nonzero(mask)
         if rr.size == 0:
             return
@@ -205,7 +296,23 @@ class Renderer:
         # a polished cylinder under coaxial light: specular stripe off-centre, darker limbs
         hl = (np.exp(-((x - 0.3) / 0.28) ** 2) * np.clip(1.0 - x * x, 0.0, 1.0) ** 0.3).astype(np.float32)
         col = self._shaft[None, :] + (self._shaft_hi - self._shaft)[None, :] * hl[:, None]
+        if lk is not None:
+            # glare: a narrow, bright specular line; the fibre end glows with the aiming beam's red
+            glare = np.exp(-((x - 0.35) / 0.08) ** 2).astype(np.float32) * np.float32(lk.glare_gain)
+            col = col + glare[:, None]
+            tip_d = np.hypot(*(q.T)) / max(w0, 1.0)
+            glow = (np.exp(-(tip_d / 0.45) ** 2) * lk.fibre_glow).astype(np.float32)
+            col = col + glow[:, None] * self._beam_col[None, :]
         a = (mask[rr, cc].astype(np.float32) * np.float32(1.0 / 255.0))[:, None]
+        if blur > 0.3:  # defocus: the probe's layer (colour x coverage, and coverage) blurred together
+            layer = np.zeros(mask.shape + (4,), np.float32)
+            layer[rr, cc, :3] = col * a
+            layer[rr, cc, 3] = a[:, 0]
+            layer = cv2.GaussianBlur(layer, (0, 0), blur)
+            cov = layer[..., 3:4]
+            roi = alb[y0:y1, x0:x1]
+            roi[...] = roi * (1.0 - cov) + layer[..., :3]
+            return
         yy, xx = rr + y0, cc + x0
         alb[yy, xx] = alb[yy, xx] * (1.0 - a) + col * a
 
@@ -228,7 +335,13 @@ class Renderer:
         if st.saturated:  # the 532 nm flash floods the sensor
             img = cv2.addWeighted(img, self.p.saturation.scene_weight, self._sat[ci], 1.0, 0.0)
         cv2.max(img, 0.0, dst=img)
-        return cv2.convertScaleAbs(img, alpha=255.0)
+        out = cv2.convertScaleAbs(img, alpha=255.0)
+        if self._maps is not None:
+            mx, my = self._maps[ci]
+            out = cv2.remap(out, mx, my, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        return out
+
+
 
     # ---------------------------------------------------------------------------------- post-op
 

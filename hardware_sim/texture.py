@@ -42,9 +42,11 @@ class TextureLevel:
         uv = np.asarray(uv, float)
         return np.stack([(uv[..., 0] - self.u0_mm) / self.texel_mm, (self.v0_mm - uv[..., 1]) / self.texel_mm], axis=-1)
 
-    def draw_disc(self, uv_mm: np.ndarray, r0_mm: float, edge_mm: float, color_bgr) -> None:
+    def draw_disc(self, uv_mm: np.ndarray, r0_mm: float, edge_mm: float, color_bgr,
+                  stretch: float = 1.0, angle_rad: float = 0.0) -> None:
+        """A soft disc; with `stretch` != 1 an ellipse, `stretch` times longer along `angle_rad`."""
         s = self.texel_mm
-        m = r0_mm + 4.0 * max(edge_mm, s)
+        m = r0_mm * max(1.0, stretch) + 4.0 * max(edge_mm, s)
         jc, ic = self.tex_from_uv(np.asarray(uv_mm, float))
         n = self.albedo.shape[0]
         j0, j1 = max(0, int(math.floor(jc - m / s))), min(n, int(math.ceil(jc + m / s)) + 1)
@@ -52,7 +54,11 @@ class TextureLevel:
         if j0 >= j1 or i0 >= i1:
             return
         jj, ii = np.meshgrid(np.arange(j0, j1), np.arange(i0, i1))
-        r = np.hypot((jj - jc) * s, (ii - ic) * s)
+        du, dv = (jj - jc) * s, (ii - ic) * s
+        if stretch != 1.0:
+            c, sn = math.cos(angle_rad), math.sin(angle_rad)
+            du, dv = (du * c + dv * sn) / stretch, -du * sn + dv * c
+        r = np.hypot(du, dv)
         # soft edge; on a coarse level it is at least one texel wide so the disc does not alias
         w = math.hypot(edge_mm, 0.5 * s)
         p = (0.5 * (1.0 - np.tanh((r - r0_mm) / w))).astype(np.float32)[..., None]
@@ -93,10 +99,11 @@ class SurfaceTexture:
     def copy(self) -> "SurfaceTexture":
         return SurfaceTexture([TextureLevel(l.albedo.copy(), l.texel_mm, l.u0_mm, l.v0_mm) for l in self.levels])
 
-    def draw_burn(self, uv_mm: np.ndarray, diameter_mm: float, edge_mm: float, burn_bgr) -> None:
-        """Darken a soft-edged disc (the coagulated spot) centred at surface (u, v), on every level."""
+    def draw_burn(self, uv_mm: np.ndarray, diameter_mm: float, edge_mm: float, burn_bgr,
+                  stretch: float = 1.0, angle_rad: float = 0.0) -> None:
+        """Darken a soft-edged disc or ellipse (the coagulated spot) centred at surface (u, v), on every level."""
         for lvl in self.levels:
-            lvl.draw_disc(uv_mm, 0.5 * diameter_mm, edge_mm, burn_bgr)
+            lvl.draw_disc(uv_mm, 0.5 * diameter_mm, edge_mm, burn_bgr, stretch, angle_rad)
 
 
 def _smooth_noise(g: np.random.Generator, n: int, cells: int, blur_px: float = 0.0) -> np.ndarray:

@@ -27,13 +27,14 @@ from typing import Any, Mapping
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from . import streams
 from .asap import Asap, AsapSample
 from .cameras import make_cameras
 from .eye import Eye
 from .geometry import minimal_rotation, quat_from_matrix, ray_sphere
 from .hand import BLOCK_TICKS, HandMotion, ManualOperator
 from .laser import Burn, Laser, LaserEvent
-from .manipulator import Manipulator
+from .manipulator import Manipulator, StewartManipulator
 from .params import SimParams, load_scenario, sim_params
 from .render import FrameState, PostopMapping, Renderer
 from .texture import make_texture
@@ -115,23 +116,40 @@ class World:
         self.scenario = scenario
         self.tick_ns = p.time.tick_ns
         self.dt_s = p.time.tick_ns * 1e-9
-        self.tool = Tool.from_params(p.tool, seed)
-        self.eye = Eye(p.eye, seed)
+        rz = p.realism
+        self.tool = Tool.from_params(p.tool, seed, rz.bent_fibre)
+        self.eye = Eye(p.eye, seed, rz.cockle)
         self._build_rig()
         self.cameras = make_cameras(p.cameras)
         tex_params = p.render.paper if p.eye.texture == "paper" else p.render.retina
         self._burn_bgr = tex_params.burn_bgr
         self.texture = make_texture(p.eye.texture, tex_params, p.render.texture_extent_mm, p.render.texel_um, seed)
-        self.renderer = Renderer(p.render, self.cameras, self.eye, self.texture, self.tool.shaft_diameter_mm, seed)
+        self.renderer = Renderer(p.render, self.cameras, self.eye, self.texture, self.tool.shaft_diameter_mm, seed,
+                                 p.realism)
         self.hand = HandMotion(p.hand, self.dt_s, seed)
         self.operator = ManualOperator(p.operator, seed) if p.operator.enabled else None
-        self.manipulator = Manipulator(p.manipulator, self.dt_s, self._R_n, self._p_n, self.tool.offset_mm,
-                                       self.tool.nominal_offset_mm)
-        self.asap = Asap(p.asap, seed)
-        self.laser = Laser(p.laser, p.time.exposure_s)
+        if rz.stewart.enabled:
+            self.manipulator = StewartManipulator(p.manipulator, rz.stewart, self.dt_s, self._R_n, self._p_n,
+                                                  self.tool.offset_mm, self.tool.nominal_offset_mm)
+        else:
+            self.manipulator = Manipulator(p.manipulator, self.dt_s, self._R_n, self._p_n, self.tool.offset_mm,
+                                           self.tool.nominal_offset_mm)
+        self.asap = Asap(p.asap, seed, rz, self.dt_s)
+        self.laser = Laser(p.laser, p.time.exposure_s, rz.laser, self.dt_s, seed)
+        ft = rz.frame_timing
+        self._lag_ticks = int(round(ft.content_lag_ms * 1e-3 / self.dt_s)) if ft.enabled else 0
+        self._drop_p = ft.drop_probability if ft.enabled else 0.0
+        self._drop_g = streams.rng(seed, "frame_drop")
+        self._blur_n = rz.motion_blur.samples if rz.motion_blur.enabled else 1
+        self._exp_ticks = max(1, int(round(p.time.exposure_s / self.dt_s)))
+        # the scene's recent past (tip, beam direction, platform pose) for lagged and blurred frames
+        self._hist_len = self._lag_ticks + self._exp_ticks + 2
+        self._hist: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]] = []
+        self.frames_dropped = 0
         self._period = _frame_period(p.time.camera_rate_hz, p.time.tick_ns)
         self._n = 0
         self.frame_index = 0
+        self._triggers = 0
         self.frame_stamp_ns = 0
         self._next_frame_tick = math.ceil(self._period)
         self._hk = BLOCK_TICKS
@@ -141,9 +159,11 @@ class World:
 
     @classmethod
     def from_scenario(cls, scenario: str | Path = "clamped", seed: int = 0,
-                      overrides: Mapping[str, Any] | None = None) -> "World":
-        """World from configs/scenarios/<scenario>.yaml (or a path); `overrides` merge into `sim:`."""
-        doc = load_scenario(scenario)
+                      overrides: Mapping[str, Any] | None = None, fidelity: str = "ideal") -> "World":
+        """World from configs/scenarios/<scenario>.yaml (or a path) on a fidelity profile
+        (`realistic`, `ideal`, or `realistic-<effect>-...` with those effects off); `overrides`
+        merge into `sim:`."""
+        doc = load_scenario(scenario, fidelity)
         return cls(sim_params(doc, overrides), seed, str(doc.get("name", scenario)))
 
     # ------------------------------------------------------------------------------------- rig
@@ -154,7 +174,7 @@ class World:
         tilt, az = math.radians(r.tool_tilt_deg), math.radians(r.tool_azimuth_deg)
         d0 = np.array([math.sin(tilt) * math.cos(az), math.sin(tilt) * math.sin(az), -math.cos(tilt)])
         R_N0 = minimal_rotation(np.array([0.0, 0.0, 1.0]), d0)  # platform +z onto the nominal axis
-        d_true = R_N0 @ self.tool.axis
+        d_true = R_N0 @ self.tool.beam_axis
         T0 = A - r.neutral_standoff_mm * d_true
         p_N0 = T0 - R_N0 @ self.tool.offset_mm
         self._R_h0 = R_N0
@@ -230,7 +250,12 @@ class World:
         self._R_p = R_h @ m.R_rel
         self._p_p = p_h + R_h @ m.p_rel
         self._tip = self._p_p + self._R_p @ self.tool.offset_mm
-        self._dir = self._R_p @ self.tool.axis
+        self._dir = self._R_p @ self.tool.beam_axis
+        hist = getattr(self, "_hist", None)
+        if hist is not None:
+            hist.append((self._tip, self._dir, self._R_p, self._p_p))
+            if len(hist) > self._hist_len:
+                del hist[0]
 
     def _voluntary_beam(self, offset_mm: np.ndarray, t_s: float) -> np.ndarray | None:
         """Beam hit with the (locked) handle at neutral + a voluntary offset, no tremor."""
@@ -255,7 +280,7 @@ class World:
         self._update_pose(R_h, p_h)
 
         events: tuple[LaserEvent, ...] = ()
-        if self.laser.pending is not None:
+        if self.laser.due():
             events = (self._fire(stamp, t),)
         if op is not None and op.due(t):
             beam = self._voluntary_beam(op.planned_end_mm(), t)
@@ -267,9 +292,14 @@ class World:
 
         frame_due = self._n == self._next_frame_tick
         if frame_due:
-            self.frame_index += 1
-            self.frame_stamp_ns = stamp
-            self._next_frame_tick = math.ceil((self.frame_index + 1) * self._period)
+            self._triggers += 1
+            self._next_frame_tick = math.ceil((self._triggers + 1) * self._period)
+            if self._drop_p > 0.0 and self._drop_g.random() < self._drop_p:
+                frame_due = False          # the cameras missed this trigger: no frame at all
+                self.frames_dropped += 1
+            else:
+                self.frame_index += 1
+                self.frame_stamp_ns = stamp
         sample = self.asap.measure(stamp, self._R_p, self._p_p, R_h, p_h)
         return StepOutput(stamp, sample, frame_due, self.frame_index, events, self.manipulator.saturated)
 
@@ -285,13 +315,15 @@ class World:
         bid = las.pending
         las.pending = None
         las.pulse_starts_ns.append(stamp)
-        hit = self.eye.intersect(self._tip, self._dir, t)
+        # the treatment beam runs beside the aiming beam (realism `laser`: treatment_offset_um)
+        hit = self.eye.intersect(self._tip + self._R_p @ las.treatment_offset_p_mm, self._dir, t)
         if hit is not None:
             X_w, X_e = hit
             burn = Burn(bid, stamp, X_w, X_e, X_e[:2].copy(), self.eye.normal_eye(X_e))
             las.burns.append(burn)
-            self.texture.draw_burn(burn.center_uv_mm, las.spot_diameter_mm, self.params.render.burn_edge_um * 1e-3,
-                                   self._burn_bgr)
+            diameter_mm, stretch, angle_rad = las.next_spot_shape()
+            self.texture.draw_burn(burn.center_uv_mm, diameter_mm, self.params.render.burn_edge_um * 1e-3,
+                                   self._burn_bgr, stretch, angle_rad)
         if self.operator is not None:
             self.operator.on_burn(t)
         return LaserEvent(stamp, bid, las.pulse_ns)
@@ -301,11 +333,25 @@ class World:
     def _beam_hit(self, t_s: float):
         return self.eye.intersect(self._tip, self._dir, t_s)
 
+    def _hit_or_none(self, tip, d, t_s):
+        h = self.eye.intersect(tip, d, t_s)
+        return None if h is None else h[0]
+
     def frame_state(self) -> FrameState:
+        """The scene the latest frame shows: `content_lag_ms` before its stamp, with the beam's positions
+        over the exposure before that (realism `frame_timing`, `motion_blur`)."""
         t = self.t_s
-        hit = self._beam_hit(t)
-        return FrameState(self.frame_index, self.eye.pose(t), self._tip, self._dir,
-                          None if hit is None else hit[0], self.laser.frame_saturated(self.frame_stamp_ns))
+        hist = self._hist
+        i = max(0, len(hist) - 1 - self._lag_ticks)
+        tip, d = hist[i][0], hist[i][1]
+        t_img = t - (len(hist) - 1 - i) * self.dt_s
+        hit = self.eye.intersect(tip, d, t_img)
+        blur = ()
+        if self._blur_n > 1:
+            idx = np.linspace(max(0, i - self._exp_ticks + 1), i, self._blur_n).round().astype(int)
+            blur = tuple((hist[k][0], hist[k][1], self._hit_or_none(hist[k][0], hist[k][1], t_img)) for k in idx)
+        return FrameState(self.frame_index, self.eye.pose(t_img), tip, d,
+                          None if hit is None else hit[0], self.laser.frame_saturated(self.frame_stamp_ns), blur)
 
     def render_pair(self) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) bgr8 images of the current scene for the latest frame (call when frame_due)."""
