@@ -7,7 +7,7 @@ import time
 from pathlib import Path
 
 from orchestrator import report
-from orchestrator.session_cli import add_session_args, run_session
+from orchestrator.session_cli import add_session_args, fidelity_spec, run_session
 
 # (scenario, threshold_um, rate_hz): the paper's Table I settings with a fixed surface
 FIXED_SURFACE = (("clamped", 20, 1.0), ("clamped", 50, 1.0), ("clamped", 100, 1.0),
@@ -47,6 +47,8 @@ def run_table(args: argparse.Namespace) -> int:
                                         "seed": seed, "out": str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{seed}"),
                                         "pattern": None, "realtime": False, "quiet": True})
             done = _completed(Path(run.out)) if args.resume else None
+            if done is not None and done.get("fidelity") != fidelity_spec(run):
+                done = None   # a run on another rig is not this table's
             if done is not None:
                 print(f"bench: {run.out}: completed before, kept (--resume)")
                 code, result = 0, done
@@ -65,7 +67,8 @@ def run_table(args: argparse.Namespace) -> int:
     table["trials"] = args.trials
     table["wall_s"] = time.monotonic() - t0
     (out / "table1.json").write_text(json.dumps(table, indent=2))
-    text = (f"# Table I, reproduced ({args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
+    table["fidelity"] = fidelity_spec(args)
+    text = (f"# Table I, reproduced ({table['fidelity']} rig, {args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
             "## Errors from the true burn centres\n\n" + md + "\n\n## Errors from the post-operative image analysis "
             "(ellipse fit and k-means, as the paper scored)\n\n" + md_img + "\n")
     if failed:

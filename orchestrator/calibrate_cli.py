@@ -32,7 +32,7 @@ def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
         "reprojection_px": {"before": vision_cal["reprojection_before_px"], "after": vision_cal["reprojection_after_px"]},
         "M_left": vision_cal["M_left"], "M_right": vision_cal["M_right"], "H": plane["H"],
         "beam_3d_rms_um": float(np.sqrt(np.mean(beam ** 2))) if beam.size else None, "beam_frames": int(beam.size),
-        "scenario": args.scenario, "seed": args.seed, "tip_detector_px": detector,
+        "scenario": args.scenario, "fidelity": session.get("fidelity"), "seed": args.seed, "tip_detector_px": detector,
         "refined_tip_reprojection_px": plane.get("refined_tip_reprojection_px"),
     })
     result["plane"].update(inliers=plane.get("inliers"), samples=plane.get("samples"), rms_um=plane.get("rms_um"))
@@ -46,7 +46,7 @@ def report(r: dict) -> str:
     o = r["tip_offset_mm"]
     p = r["plane"]
     return "\n".join([
-        f"calibration  scenario {r['scenario']} seed {r['seed']}",
+        f"calibration  scenario {r['scenario']} ({r.get('fidelity')} rig) seed {r['seed']}",
         f"  reprojection error   before {r['reprojection_px']['before']:.3f} px   after {r['reprojection_px']['after']:.3f} px",
         (f"  tip detector         {r['tip_detector_px']['mean_px']:.3f} px mean vs the true tip "
          f"(spread u, v: {r['tip_detector_px']['std_uv_px'][0]:.3f}, {r['tip_detector_px']['std_uv_px'][1]:.3f} px;"

@@ -148,7 +148,7 @@ class Orchestrator:
         out.mkdir(parents=True, exist_ok=True)
         for stale in ("result.json", "session.json", "score.json"):
             (out / stale).unlink(missing_ok=True)
-        report: dict = {"scenario": cmd.scenario, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
+        report: dict = {"scenario": cmd.scenario, "fidelity": cmd.fidelity, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
                         "rate_hz": cmd.rate_hz, "versions": default_versions()}
         try:
             self.transition("start")
@@ -202,7 +202,7 @@ class Orchestrator:
             self.device = None
             reset_id = time.time_ns() & ((1 << 62) - 1)   # fresh for every reset, whoever started the session
             self.node.publish("sim/cmd/reset", m.SimReset(scenario=cmd.scenario, seed=cmd.seed, clock=clock,
-                                                          request_id=reset_id))
+                                                          request_id=reset_id, fidelity=cmd.fidelity))
             self.wait(lambda: self.device is not None and self.device.reset_id == reset_id
                       and self.device.state == "active", "the simulator reset", 60)
             self.ctrl = None

@@ -28,7 +28,7 @@ def format_row(result: dict) -> str:
     def f(v, w=6, p=1):
         return f"{v:{w}.{p}f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"
     line = (f"{result['scenario']:<9} {('%g Hz' % result['rate_hz']) if result['scenario'] == 'manual' else ('%g um' % result['threshold_um']):>7}"
-            f"  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
+            f"  {result.get('fidelity', '?')} rig  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
             f"  mean {f(s.get('mean_um'))} um  std {f(s.get('std_um'))} um  max {f(s.get('max_um'))} um"
             f"  time {f(s.get('time_s'))} s")
     paper = paper_row(result["scenario"], result["threshold_um"], result["rate_hz"])
@@ -139,7 +139,8 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
         cmd = m.SessionCommand(command="start", scenario=args.scenario, threshold_um=float(args.threshold_um),
                                rate_hz=float(args.rate_hz), seed=int(args.seed),
                                pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
-                               out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
+                               out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""),
+                               fidelity=fidelity_spec(args))
         t0 = time.monotonic()
         run = SessionRun(endpoint, quiet=args.quiet)
         phase = run.run(cmd, args.timeout)
@@ -176,8 +177,31 @@ def cmd_session(args: argparse.Namespace) -> int:
     return code
 
 
+# Opt-in until a default-config `make run` is shown to burn every target on the realistic rig
+# (docs/fidelity.md says where that stands).
+DEFAULT_FIDELITY = "ideal"
+
+
+def fidelity_spec(args: argparse.Namespace) -> str:
+    """`--fidelity` with `--without` effects: `realistic`, `ideal` or `realistic-<effect>-...`."""
+    spec = "-".join([getattr(args, "fidelity", DEFAULT_FIDELITY), *(getattr(args, "without", None) or [])])
+    from hardware_sim.fidelity import parse_fidelity   # the profile and effect names only
+    parse_fidelity(spec)
+    return spec
+
+
+def _effects() -> tuple[str, ...]:
+    from hardware_sim.fidelity import EFFECTS
+    return EFFECTS
+
+
 def add_session_args(p: argparse.ArgumentParser) -> None:
     import os
+    p.add_argument("--fidelity", choices=("realistic", "ideal"), default=DEFAULT_FIDELITY,
+                   help="the simulated rig: realistic (hidden geometry, motors, latency, optics) or ideal "
+                        f"(the software's own model; default {DEFAULT_FIDELITY}); recorded in result.json")
+    p.add_argument("--without", nargs="*", default=[], choices=_effects(), metavar="EFFECT",
+                   help="effects of the realistic rig switched off (the error budget): " + ", ".join(_effects()))
     p.add_argument("--scenario", choices=("clamped", "handheld", "manual", "phantom"), default="clamped")
     p.add_argument("--threshold-um", type=float, default=100.0)
     p.add_argument("--rate-hz", type=float, default=1.0, help="manual firing rate")

@@ -151,6 +151,8 @@ class SimReset(Message):
     seed: int = F("int")
     clock: str = F("str", choices=("realtime", "accelerated"))
     request_id: int = F("int")
+    fidelity: str = F("str", default="ideal", doc="the simulated rig's fidelity: realistic, ideal, or a "
+                      "profile with effects switched off (realistic-<effect>-...)")
 
 
 # ---------------------------------------------------------------- vision
@@ -320,6 +322,8 @@ class SessionCommand(Message):
     out_dir: str = F("str")
     request_id: int = F("int")
     until: str = F("str", choices=("", "reconstruct"), doc="'' for the whole session; 'reconstruct' stops after it")
+    fidelity: str = F("str", default="ideal", doc="the simulated rig: ideal (default), realistic, or "
+                      "realistic-<effect>-... with those effects off (ignored by real hardware)")
 
 
 @dataclass

@@ -147,8 +147,8 @@ class Driver(ABC):
     def stamp_ns(self) -> int:
         """The device clock now."""
 
-    def reset(self, scenario: str, seed: int) -> Result:
-        """Rebuild the world (simulators only)."""
+    def reset(self, scenario: str, seed: int, fidelity: str = "ideal") -> Result:
+        """Rebuild the world (simulators only) on a fidelity profile (an opaque name to the device)."""
         return self._fail(f"{self.name}: reset is only for simulators")
 
     def status(self, clock: str) -> m.DeviceStatus:

@@ -70,12 +70,12 @@ class DeviceNode:
     def on_reset(self, msg: m.SimReset) -> None:
         if msg.clock != self.clock and self.clock != "external":
             self.clock = msg.clock
-        if self.driver.reset(msg.scenario, msg.seed) is Result.OK:
+        if self.driver.reset(msg.scenario, msg.seed, msg.fidelity) is Result.OK:
             self.driver.reset_id = msg.request_id
             self.cmds = CommandBuffer()
             self.answered_ns = -1
             self.reset_pending = True   # a lockstep wait for the old world's tick ends here
-            log.info("device: reset to %s seed %d (%s clock)", msg.scenario, msg.seed, self.clock)
+            log.info("device: reset to %s seed %d, %s rig (%s clock)", msg.scenario, msg.seed, msg.fidelity, self.clock)
         else:
             log.warning("device: reset refused: %s", self.driver.detail)
         self.publish_status()

@@ -87,7 +87,7 @@ class ReplayDriver(Driver):
     def on_finalize(self) -> None:
         self._close_records()
 
-    def reset(self, scenario: str, seed: int) -> Result:
+    def reset(self, scenario: str, seed: int, fidelity: str = "ideal") -> Result:
         """A replay cannot rebuild a world; it starts its recording over."""
         if self.path is None:
             return self._fail("replay: not configured")
