@@ -80,6 +80,46 @@ def run_table(args: argparse.Namespace) -> int:
     return 0 if not failed else 1
 
 
+def run_budget(args: argparse.Namespace) -> int:
+    """The error budget: one setting on the realistic rig, on the ideal rig, and with each effect off in turn."""
+    import statistics
+    from hardware_sim.fidelity import EFFECTS   # the effects' names only
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    effects = args.effects or list(EFFECTS)
+    variants = [("realistic", "realistic", []), ("ideal", "ideal", [])] + [(f"without {e}", "realistic", [e]) for e in effects]
+    rows = []
+    t0 = time.monotonic()
+    for label, fidelity, without in variants:
+        runs = []
+        for k in range(args.trials):
+            seed = args.seed0 + k
+            name = f"{args.scenario}-{args.threshold_um:g}um-{'-'.join([fidelity, *without])}-s{seed}"
+            run = argparse.Namespace(**{**vars(args), "fidelity": fidelity, "without": without, "seed": seed,
+                                        "out": str(out / name), "pattern": None, "realtime": False, "quiet": True})
+            done = _completed(Path(run.out)) if args.resume else None
+            code, result = (0, done) if done is not None else run_session(run)
+            if code == 0 and result is not None:
+                runs.append(result["summary"])
+        def agg(key):
+            vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
+            return (statistics.fmean(vals), min(vals), max(vals)) if vals else None
+        rows.append({"variant": label, "runs": len(runs), "mean_um": agg("mean_um"), "max_um": agg("max_um"),
+                     "time_s": agg("time_s"), "burnt": [f"{r['burnt']}/{r['planned']}" for r in runs]})
+    def cell(v, p=1):
+        return "-" if v is None else f"{v[0]:.{p}f} ({v[1]:.{p}f}-{v[2]:.{p}f})"
+    md = [f"| variant | runs | mean µm (range over seeds) | max µm | time s | burnt |", "|---|---|---|---|---|---|"]
+    md += [f"| {r['variant']} | {r['runs']} | {cell(r['mean_um'])} | {cell(r['max_um'])} | {cell(r['time_s'])} | "
+           f"{', '.join(r['burnt'])} |" for r in rows]
+    text = (f"# Error budget: {args.scenario} {args.threshold_um:g} um, seeds {args.seed0}..{args.seed0 + args.trials - 1}\n\n"
+            + "\n".join(md) + "\n")
+    (out / "budget.md").write_text(text)
+    (out / "budget.json").write_text(json.dumps({"rows": rows, "wall_s": time.monotonic() - t0}, indent=2))
+    print(text)
+    print(f"bench: wrote {out / 'budget.md'} ({time.monotonic() - t0:.0f} s wall)")
+    return 0 if all(r["runs"] == args.trials for r in rows) else 1
+
+
 def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: table1 (the paper's Table I)")
     verbs = p.add_subparsers(dest="bench_verb", required=True)
@@ -92,3 +132,10 @@ def register(sub) -> None:
     t.add_argument("--resume", action="store_true",
                    help="keep the runs under --out that completed before (an interrupted table goes on)")
     t.set_defaults(func=run_table, out="runs/table1")
+    b = verbs.add_parser("budget", help="one setting with each effect of the realistic rig off in turn")
+    add_session_args(b)
+    b.add_argument("--trials", type=int, default=1)
+    b.add_argument("--seed0", type=int, default=1, help="trial k uses seed seed0 + k")
+    b.add_argument("--effects", nargs="*", default=None, help="effects to switch off in turn (default: all)")
+    b.add_argument("--resume", action="store_true", help="keep the runs under --out that completed before")
+    b.set_defaults(func=run_budget, out="runs/budget")
