@@ -141,8 +141,8 @@ class StewartManipulator(Manipulator):
     platform origin, pairs `base_spread_deg` apart) and q_i on the tool mount (platform_radius_mm,
     pairs `platform_spread_deg` apart, rotated 60 deg from the base pairs). Each tick: the setpoint
     pose's leg lengths (inverse kinematics), each motor's own loop toward its length (first order at
-    `loop_bandwidth_hz`, no motion inside the deadband, limited in speed and acceleration, stuck from
-    rest until the command exceeds the breakaway speed, within +-stroke/2 of neutral), then the pose
+    `loop_bandwidth_hz`, no motion inside the deadband, the six commands scaled together to the speed
+    and acceleration limits, a motor stuck from rest until its command exceeds the breakaway speed, within +-stroke/2 of neutral), then the pose
     those lengths give (forward kinematics: one Newton step from the last pose, exact to well under
     a nanometre at these per-tick changes). The tip's reachable speed therefore depends on the pose.
     """
@@ -206,14 +206,21 @@ class StewartManipulator(Manipulator):
         s, dt = self.s, self.dt_s
         target = self.leg_lengths(u[:3], rotvec_to_matrix(u[3:]) @ self.R_n)
         err = target - self.L
-        v_cmd = np.clip(self.k_loop * err, -s.max_speed_mm_s, s.max_speed_mm_s)
+        v_cmd = self.k_loop * err
         v_cmd[np.abs(err) < s.deadband_um * 1e-3] = 0.0
+        # the limits scale all six commands together, so the legs stay coordinated and the pose moves
+        # toward its setpoint (per-leg clipping would swing the tip millimetres off the path)
+        peak = float(np.abs(v_cmd).max())
+        if peak > s.max_speed_mm_s:
+            v_cmd *= s.max_speed_mm_s / peak
         stuck = (self.Ldot == 0.0) & (np.abs(v_cmd) < s.breakaway_speed_mm_s)
         v_cmd[stuck] = 0.0
-        dv = np.clip(v_cmd - self.Ldot, -s.max_accel_mm_s2 * dt, s.max_accel_mm_s2 * dt)
+        dv = v_cmd - self.Ldot
+        peak = float(np.abs(dv).max())
+        if peak > s.max_accel_mm_s2 * dt:
+            dv *= s.max_accel_mm_s2 * dt / peak
         v = self.Ldot + dv
-        # a motor whose command reverses or stops halts at once (the friction drive holds)
-        v[(v_cmd == 0.0) | (np.sign(v) != np.sign(v_cmd))] = 0.0
+        v[v_cmd == 0.0] = 0.0      # a motor told to stop halts at once (the friction drive holds)
         L = self.L + v * dt
         lo, hi = self.L0 - self.half_stroke, self.L0 + self.half_stroke
         self.stroke_hit = bool(np.any((L < lo) | (L > hi)))

@@ -251,7 +251,7 @@ class Renderer:
         minor = 0.5 * w0 * abs(float(view @ d))
         pts_all = np.vstack([quad, p0[None] - e[None] * minor])
         if self._looks is not None and self._looks.bevel_deg > 0:
-            pts_all = np.vstack([pts_all, p0[None] - e[None] * (w0 / math.tan(math.radians(max(self._looks.bevel_deg, 5.0))) * 0.25 + 2)])
+            pts_all = np.vstack([pts_all, p0[None] - e[None] * (w0 / math.tan(math.radians(max(self._looks.bevel_deg, 5.0))) + 2)])
         lo = np.floor(pts_all.min(axis=0)).astype(int) - 2
         hi = np.ceil(pts_all.max(axis=0)).astype(int) + 3
         x0, y0 = max(0, lo[0]), max(0, lo[1])
@@ -271,7 +271,7 @@ class Renderer:
         if lk is not None and lk.bevel_deg > 0:
             # the bevelled end: the face's far half cut back along the shaft by tan(bevel) of the width
             # seen from the side: one edge of the shaft runs on past the other to a point
-            cut = w0 / math.tan(math.radians(max(lk.bevel_deg, 5.0))) * 0.25
+            cut = w0 / math.tan(math.radians(max(lk.bevel_deg, 5.0)))
             tri = np.array([p0 + nrm * w0 / 2, p0 - nrm * w0 / 2, p0 + nrm * w0 / 2 - e * cut])
             cv2.fillConvexPoly(mask, np.round((tri - off) * k).astype(np.int32), 255, cv2.LINE_AA, sh)
         blur = 0.0

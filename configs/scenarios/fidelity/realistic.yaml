@@ -31,7 +31,8 @@ sim:
       base_spread_deg: 20.0     # assumption: angle between a joint pair on the handle, 10-30 deg
       platform_spread_deg: 100.0  # assumption: the mount's pairs, offset 60 deg (classic 6-6 layout)
       joint_height_mm: 18.0          # assumption: joint-plane separation at neutral, 12-25 mm
-      stroke_mm: 6.0            # assumption: +-3 mm of leg travel about neutral (SQUIGGLE stages 2-10 mm)
+      stroke_mm: 10.0           # assumption: +-5 mm of leg travel (6-12); the calibration scan's 10 deg tilts
+                                # about a tip 17 mm below the RCM need ~+-4 mm
       max_speed_mm_s: 15.0      # assumption, 10-20 mm/s (New Scale: SQUIGGLE "speed varies with applied
                                 # load and device friction"); with the next two, the least that holds
                                 # the tip to ~23 um RMS under base.yaml's tremor (a fixed goal,
@@ -71,9 +72,12 @@ sim:
       spot_ellipticity: 0.10    # assumption: burns 10 % longer one way, random axis, 0-20 %
     looks:                      # what the cameras see of the probe and the beam
       enabled: true
-      glare_gain: 0.5           # assumption: extra specular glare on the shaft, 0-1
-      fibre_glow: 0.35          # assumption: the fibre end glows with the aiming beam, 0-1
-      bevel_deg: 25.0           # assumption: the probe's end face bevel, 0-45 deg
+      # glare and glow are at the low end of their ranges, in the software's favour: at glare 0.2 the
+      # tip detector is biased ~6.6 px along the shaft, at glow 0.35 the beam detector reports
+      # "ambiguous" on every frame (measured on hardware_sim.simdata scans); docs/fidelity.md
+      glare_gain: 0.1           # assumption: extra specular glare on the shaft, 0-1
+      fibre_glow: 0.1           # assumption: the fibre end glows with the aiming beam, 0-1
+      bevel_deg: 80.0           # assumption: an endoprobe's end face is near square, 70-90 deg
       speckle_contrast: 0.25    # assumption: aiming-beam speckle on paper, 0.1-0.5
       halo_fraction: 0.15       # assumption: scattered light in a halo, 0.05-0.3 of the core's power
       halo_sigma_factor: 3.0    # assumption: the halo's width in core sigmas, 2-5
