@@ -21,7 +21,7 @@ import foxglove.channels
 import zenoh
 
 import protocol
-from orchestrator import services as declared
+from protocol import graph
 from protocol import keys as K
 from protocol.codec import DecodeError
 from services.foxglove.bridge import Bridge, relayed_keys
@@ -71,7 +71,7 @@ class Listener(foxglove.ServerListener):
 class BridgeNode:
     def __init__(self, node: Node, args: argparse.Namespace):
         self.node, self.args = node, args
-        names = list(dict.fromkeys([s.name for s in declared.load()[1]] + list(K.SERVICES)))
+        names = graph.service_names()
         self.bridge = Bridge(node.ns, relayed_keys(names), camera_fps=args.camera_fps, json_hz=args.json_hz,
                              jpeg_quality=args.jpeg_quality)
         self.watchers: Counter = Counter()           # topic -> subscribed clients
@@ -97,8 +97,8 @@ class BridgeNode:
         if relay is None:
             return
         if self.watchers[topic] and topic not in self.subs:
-            self.subs[topic] = self.node.session.declare_subscriber(
-                topic, lambda s, rel=relay.rel: self.on_sample(rel, s))
+            self.subs[topic] = self.node.subscribe_raw(
+                relay.rel, lambda s, rel=relay.rel: self.on_sample(rel, s), keep=False)
         elif not self.watchers[topic] and topic in self.subs:
             self.subs.pop(topic).undeclare()
         self.node.stats["watched"] = sorted(self.subs)
@@ -108,8 +108,8 @@ class BridgeNode:
         if watched and not self.scene_subs:
             for rel in SCENE_KEYS:
                 cls = K.spec_for(rel, self.node.ns).msg
-                self.scene_subs.append(self.node.session.declare_subscriber(
-                    self.node.key(rel), lambda s, rel=rel, cls=cls: self.on_scene_sample(rel, cls, s)))
+                self.scene_subs.append(self.node.subscribe_raw(
+                    rel, lambda s, rel=rel, cls=cls: self.on_scene_sample(rel, cls, s), keep=False))
             self.last_latched = 0.0
         elif not watched and self.scene_subs:
             for sub in self.scene_subs:

@@ -9,10 +9,11 @@ import yaml
 from hardware_sim.params import EFFECTS, FIDELITY_DIR  # the test may read them; services may not
 from tests.conftest import ROOT
 
-# Files that build simulated frames for a benchmark or a test (never part of a running service's path)
+# The benches (orchestrator/bench/: they build simulated frames and check against truth, never part of a
+# running service's path)
 # and scoring, which judges against the simulator's truth.
-ALLOWED_PREFIXES = ("services/scoring/",)
-ALLOWED_FILES = {"services/vision/bench.py", "services/vision/simdata.py", "services/tracker/bench.py"}
+ALLOWED_PREFIXES = ("services/scoring/", "orchestrator/bench/")
+ALLOWED_FILES: set[str] = set()
 # Generic words a service may use for its own purposes (the effects' parameter names below are specific)
 GENERIC = {"enabled", "samples"}
 

@@ -1,7 +1,7 @@
 """Tracker accuracy against the simulated eye's true pose.
 
-    python -m services.scoring.tracker_check --seed 1 --duration-s 30       # offline: simulator + tracker core
-    python -m services.scoring.tracker_check --session runs/<dir>           # a session's recording (session.mcap)
+    python -m orchestrator.bench.tracker_check --seed 1 --duration-s 30       # offline: simulator + tracker core
+    python -m orchestrator.bench.tracker_check --session runs/<dir>           # a session's recording (session.mcap)
 
 Offline: the phantom world runs with the hand holding the probe near neutral (tremor and drift), the
 laser firing every `--fire-every-s` (so there are flashes and burns), and the tracker core sees every
@@ -127,7 +127,7 @@ def offline(seed: int, duration_s: float, plan_at_s: float, fire_every_s: float,
     from hardware_sim.world import World
     from orchestrator.patterns import paper_pattern, plane_frame
     from services.tracker.tracker import Tracker
-    from services.vision.reconstruct import fit_plane, plane_homography
+    from services.geometry.plane import fit_plane, plane_homography
 
     w = World.from_scenario(scenario, seed=seed)
     tr0 = w.truth()
@@ -237,7 +237,7 @@ def session(run_dir: Path, scenario: str = "phantom") -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m services.scoring.tracker_check", description=__doc__.split("\n\n")[0])
+    ap = argparse.ArgumentParser(prog="python -m orchestrator.bench.tracker_check", description=__doc__.split("\n\n")[0])
     ap.add_argument("--session", type=Path, help="a session's run folder (or its session.mcap)")
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--duration-s", type=float, default=30.0)

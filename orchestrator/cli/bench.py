@@ -7,9 +7,9 @@ import time
 from pathlib import Path
 
 from orchestrator import report
-from orchestrator.progress import Progress
-from orchestrator.session_cli import add_session_args, fidelity_spec, run_session
-from orchestrator.session_view import BenchView
+from orchestrator.cli.progress import Progress
+from orchestrator.cli.session import add_session_args, fidelity_spec, run_session
+from orchestrator.cli.session_view import BenchView
 
 # (scenario, threshold_um, rate_hz): the paper's Table I settings with a fixed surface
 FIXED_SURFACE = (("clamped", 20, 1.0), ("clamped", 50, 1.0), ("clamped", 100, 1.0),
