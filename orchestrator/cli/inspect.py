@@ -6,7 +6,8 @@ import sys
 
 
 def cmd_inspect(args: argparse.Namespace) -> int:
-    """Duration, start, end, size, and per key the count, rate and schema of a recording."""
+    """Duration, start, end, size, and per key the count, rate and schema of a recording; exit 1 when a
+    chunk fails its CRC (each named), 2 when the file cannot be read."""
     from services.recorder import info
 
     try:
@@ -18,6 +19,10 @@ def cmd_inspect(args: argparse.Namespace) -> int:
         print(f"inspect: cannot read {args.file}: {type(exc).__name__}: {exc}", file=sys.stderr)
         return 2
     print(info.format_json(data) if args.json else info.format_info(data))
+    if data.corrupt_chunks:
+        print(f"inspect: {args.file}: {len(data.corrupt_chunks)} corrupt chunk(s): "
+              + "; ".join(data.corrupt_chunks), file=sys.stderr)
+        return 1
     return 0
 
 

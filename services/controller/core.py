@@ -129,7 +129,7 @@ class FireRequest:
     target_id: int
     target_index: int
     target_mm: np.ndarray
-    conditions: dict  # interlock.conditions_to_dict; the node evaluates it again at the pose stamp
+    conditions: dict  # interlock.conditions_to_dict: the controller's record of why it fired (not sent)
 
 
 @dataclass(frozen=True)
