@@ -216,7 +216,8 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
                 cmd = m.SessionCommand(command="start", scenario=args.scenario, threshold_um=float(args.threshold_um),
                                        rate_hz=float(args.rate_hz), seed=int(args.seed),
                                        pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
-                                       out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
+                                       out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""),
+                                       fidelity=fidelity_spec(args))
                 t0 = time.monotonic()
                 run = SessionRun(endpoint, quiet=args.quiet, view=view)
                 phase = run.run(cmd, args.timeout)
@@ -274,7 +275,30 @@ def cmd_session(args: argparse.Namespace) -> int:
     return code
 
 
+# Opt-in until a default-config `make run` is shown to burn every target on the realistic rig
+# (docs/fidelity.md says where that stands).
+DEFAULT_FIDELITY = "ideal"
+
+
+def fidelity_spec(args: argparse.Namespace) -> str:
+    """`--fidelity` with `--without` effects: `realistic`, `ideal` or `realistic-<effect>-...`."""
+    spec = "-".join([getattr(args, "fidelity", DEFAULT_FIDELITY), *(getattr(args, "without", None) or [])])
+    from hardware_sim.fidelity import parse_fidelity   # the profile and effect names only
+    parse_fidelity(spec)
+    return spec
+
+
+def _effects() -> tuple[str, ...]:
+    from hardware_sim.fidelity import EFFECTS
+    return EFFECTS
+
+
 def add_session_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fidelity", choices=("realistic", "ideal"), default=DEFAULT_FIDELITY,
+                   help="the simulated rig: realistic (hidden geometry, motors, latency, optics) or ideal "
+                        f"(the software's own model; default {DEFAULT_FIDELITY}); recorded in result.json")
+    p.add_argument("--without", nargs="*", default=[], choices=_effects(), metavar="EFFECT",
+                   help="effects of the realistic rig switched off (the error budget): " + ", ".join(_effects()))
     p.add_argument("--scenario", choices=("clamped", "handheld", "manual", "phantom"), default="clamped")
     p.add_argument("--threshold-um", type=float, default=100.0)
     p.add_argument("--rate-hz", type=float, default=1.0, help="manual firing rate")

@@ -123,6 +123,8 @@ def test_format_row_puts_ours_beside_the_paper():
     assert f"mean {s['mean_um']:6.1f} um  std {s['std_um']:6.1f} um  max {s['max_um']:6.1f} um  time   24.0 s" in line
     assert line.endswith("(paper: 26 / 13 / 73 um, 24.2 s)")
     assert "paper" not in format_row({**res, "threshold_um": 30.0})      # no such setting in Table I
+    # the simulated rig's fidelity, when the result records one (older results do not)
+    assert format_row({**res, "fidelity": "realistic"}).startswith("clamped     50 um  realistic rig  seed 0    burnt")
 
 
 def test_table1_aggregates_trials_and_draws_fig8(tmp_path):
