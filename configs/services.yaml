@@ -17,7 +17,8 @@
 #   external    absolute key expressions it declares outside the namespace (ROS 2's rmw_zenoh keys)
 # Keys are relative to the namespace (MICRON_NAMESPACE, default micron/rig0) and may be Zenoh key
 # expressions: `*` is one chunk, `**` any number. Every service also publishes `<name>/heartbeat`
-# and `<name>/status`; the loader adds those two, so they are not written below.
+# and `<name>/status`, and holds the liveliness token `alive/<name>`; the loader adds those, so they
+# are not written below.
 # `clients` are processes that are not services (the `micron` verbs, monitors, examples): the same
 # fields, no entry or command.
 router:
@@ -29,8 +30,8 @@ services:
     doc: the device node serving the simulator driver (swap the driver for real hardware)
     publishes: [device/asap/pose, device/camera/left, device/camera/right, device/laser/event, device/status,
                 sim/truth/state, sim/truth/burn, sim/truth/postop]
-    subscribes: [device/cmd/goal, device/cmd/enable, device/cmd/operator, device/cmd/laser, sim/cmd/reset,
-                 sim/cmd/postop]
+    subscribes: [device/cmd/goal, device/cmd/enable, device/cmd/operator, device/cmd/laser, device/cmd/arm,
+                 device/cmd/permit, device/cmd/plan, tracker/pose, sim/cmd/reset, sim/cmd/postop]
     watches: [lockstep/*]
   - name: vision
     entry: services.vision.node:main
@@ -51,18 +52,21 @@ services:
     entry: services.controller.node:main
     command: [micron, service, controller]
     doc: visual servoing, depth limit, Kalman filter, trigger and interlock
-    publishes: [device/cmd/goal, device/cmd/laser, device/cmd/enable, device/cmd/operator, controller/state]
+    publishes: [device/cmd/goal, device/cmd/laser, device/cmd/enable, device/cmd/arm, device/cmd/operator,
+                controller/state]
     subscribes: [device/asap/pose, vision/result, tracker/pose, vision/calibration, vision/surface,
-                 device/laser/event, controller/cmd, session/state]
+                 device/laser/event, controller/cmd, session/state, device/cmd/permit]
     liveliness: [lockstep/controller]
     watches: [lockstep/*]
   - name: orchestrator
     entry: orchestrator.node:main
     command: [micron, service, orchestrator]
     doc: the session's phases, plan and result
-    publishes: [device/cmd/enable, sim/cmd/reset, controller/cmd, session/plan, session/state, session/progress]
+    publishes: [device/cmd/permit, device/cmd/plan, sim/cmd/reset, controller/cmd, session/plan, session/state,
+                session/progress]
     subscribes: [session/cmd, device/status, controller/state, device/asap/pose, device/laser/event,
-                 scoring/result, vision/result, "*/heartbeat"]
+                 scoring/result, vision/result, "*/heartbeat", recorder/status]
+    watches: [alive/*]
     queries: [vision/rpc]
   - name: recorder
     entry: services.recorder.node:main
@@ -106,12 +110,14 @@ services:
     external: ["*/**", "@ros2_lv/**"]
 clients:
   - name: cli
-    doc: "`micron session`, `calibrate`, `bench`, `status`, `sim rate`: start and watch a session; `calibrate` also reads truth to print beside the estimate"
+    doc: "`micron session`, `calibrate`, `bench`, `status`, `sim rate`: start and watch a session (`calibrate` reads truth beside the estimate as the scoring identity)"
     publishes: [session/cmd]
-    subscribes: [session/state, session/progress, "*/heartbeat", vision/result, sim/truth/state, device/asap/pose,
+    subscribes: [session/state, session/progress, "*/heartbeat", router/status, vision/result, device/asap/pose,
                  device/camera/left]
+    watches: [alive/orchestrator]
   - name: replay
-    doc: "`micron replay`: republishes a recording's keys (commands only with --commands)"
+    doc: "`micron replay`: republishes a recording's keys (into <ns>-replay; commands only with --commands, never to a live device)"
+    subscribes: [device/status, "*/heartbeat"]
     publishes: ["**"]
   - name: monitor
     doc: "`micron monitor` and examples/monitor.py: read-only views"

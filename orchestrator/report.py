@@ -375,13 +375,13 @@ def paper_row(scenario: str, threshold_um: float, rate_hz: float):
 
 
 def format_row(result: Mapping[str, Any]) -> str:
-    """The row `micron session` prints: setting, seed, burns, mean / std / max error (µm) and time (s),
+    """The row `micron session` prints: setting, the simulated rig's fidelity, seed, burns, mean / std / max error (µm) and time (s),
     then the paper's figures for the same setting."""
     s = result.get("summary", {})
     def f(v, w=6, p=1):
         return f"{v:{w}.{p}f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"
     line = (f"{result['scenario']:<9} {('%g Hz' % result['rate_hz']) if result['scenario'] == 'manual' else ('%g um' % result['threshold_um']):>7}"
-            f"  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
+            f"{('  %s rig' % result['fidelity']) if result.get('fidelity') else ''}  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
             f"  mean {f(s.get('mean_um'))} um  std {f(s.get('std_um'))} um  max {f(s.get('max_um'))} um"
             f"  time {f(s.get('time_s'))} s")
     paper = paper_row(result["scenario"], result["threshold_um"], result["rate_hz"])

@@ -28,8 +28,11 @@ from orchestrator import report as rep
 from orchestrator.errors import OrchestratorError, ResultError
 from orchestrator.phases import PhaseMachine
 from orchestrator.session_progress import ProgressTracker
+from orchestrator.supervision import Supervisor
 from protocol import messages as m
 from protocol.rig import NOMINAL_TIP_OFFSET_MM
+
+PERMIT_RENEW_S = 0.1   # the device's permit lease is 500 ms
 
 log = logging.getLogger("micron.orchestrator")
 
@@ -84,6 +87,10 @@ class Session:
         self.abort_requested = False
         self.offset_mm = np.array(NOMINAL_TIP_OFFSET_MM)
         self.progress = ProgressTracker()
+        self.grant: int | None = None          # the permit this session holds (None: denied)
+        self.grant_wall = 0.0
+        self.grant_stamp = 0
+        self.sup = Supervisor()
 
     # ------------------------------------------------------------ inputs
     def on_device(self, st: m.DeviceStatus) -> None:
@@ -94,6 +101,7 @@ class Session:
 
     def on_pose(self, pose: m.AsapPose) -> None:
         self.pose = pose
+        self.renew_permit()
 
     def on_laser(self, ev: m.LaserEvent) -> None:
         self.laser.append(ev)
@@ -133,21 +141,54 @@ class Session:
                 self.permit_laser("resume")
 
     def permit_laser(self, why: str) -> None:
-        """The session's permission to arm: the device arms only with it and the controller's request."""
-        self.io.publish("device/cmd/enable", m.DeviceEnable(stamp_ns=self.pose.stamp_ns if self.pose else 0,
-                                                           enabled=True, laser_armed=True,
-                                                           source=f"orchestrator: {why}"))
+        """A new grant of the session's permit (with the operator's enable): the device arms only with it
+        and the controller's request, and only while it is renewed (renew_permit)."""
+        self.grant = time.time_ns() & ((1 << 62) - 1)   # never one a device saw before, even after a restart
+        self._send_permit(True, why)
+
+    def renew_permit(self) -> None:
+        """Every 100 ms of wall or of device time, whichever comes first: the device's lease is 500 ms."""
+        if self.grant is None:
+            return
+        stamp = self.pose.stamp_ns if self.pose else 0
+        if time.monotonic() - self.grant_wall >= PERMIT_RENEW_S or stamp - self.grant_stamp >= PERMIT_RENEW_S * 1e9:
+            self._send_permit(True, "renew")
 
     def disable_laser(self, why: str) -> None:
-        stamp = self.pose.stamp_ns if self.pose else 0
-        self.io.publish("device/cmd/enable", m.DeviceEnable(stamp_ns=stamp, enabled=False, laser_armed=False,
-                                                           source=f"orchestrator: {why}"))
+        """Withdraw the permit: the device disarms at once and the grant is dead for good."""
+        if self.grant is None:
+            self.grant = 0
+        self._send_permit(False, why)
+        self.grant = None
+
+    def _send_permit(self, permitted: bool, why: str) -> None:
+        self.grant_wall, self.grant_stamp = time.monotonic(), self.pose.stamp_ns if self.pose else 0
+        self.io.publish("device/cmd/permit", m.SessionPermit(
+            stamp_ns=self.grant_stamp, grant_id=self.grant, permitted=permitted,
+            operator_enable=permitted, reason=why[:200]))
+
+    def lost(self, service: str) -> None:
+        """On Zenoh's thread: a watched service's token is gone. The permit goes at once (the session's
+        thread may be seconds behind under load); the abort follows at its next look (supervise)."""
+        if service in self.sup.watched and self.grant is not None:
+            self.io.publish("device/cmd/permit", m.SessionPermit(
+                stamp_ns=self.grant_stamp, grant_id=self.grant, permitted=False, operator_enable=False,
+                reason=f"supervision: {service} gone"))
+
+    def supervise(self) -> None:
+        """Abort the session (laser first) when a service it rests on is gone or the recorder fails."""
+        problem = self.sup.problem(time.monotonic())
+        if problem:
+            raise SessionError(f"supervision: {problem}")
 
     def wait(self, until, what: str, timeout_s: float = 600.0) -> None:
-        """Until `until()` holds; an abort ends the wait (Aborted)."""
-        self.io.wait(lambda: self.abort_requested or until(), what, timeout_s)
+        """Until `until()` holds; an abort or a supervision problem ends the wait."""
+        self.io.wait(lambda: self.abort_requested or until() or self.sup.problem(time.monotonic()) is not None,
+                     what, timeout_s)
+        self.renew_permit()
         if self.abort_requested and not until():
             raise Aborted(f"aborted while waiting for {what}")
+        self.supervise()
 
     # ------------------------------------------------------------ the session
     def run(self, cmd: m.SessionCommand) -> str:
@@ -158,14 +199,18 @@ class Session:
         self.laser.clear()
         self.phases = PhaseMachine()
         out = Path(cmd.out_dir)
-        out.mkdir(parents=True, exist_ok=True)
-        for stale in ("result.json", "session.json", "score.json"):
-            (out / stale).unlink(missing_ok=True)
-        report: dict = {"scenario": cmd.scenario, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
+        report: dict = {"scenario": cmd.scenario, "fidelity": cmd.fidelity, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
                         "rate_hz": cmd.rate_hz, "versions": rep.default_versions()}
         plan = None
+        how = self.cfg["scenarios"].get(cmd.scenario, {"tracking": False})
         try:
+            out.mkdir(parents=True, exist_ok=True)
+            for stale in ("result.json", "session.json", "score.json"):
+                (out / stale).unlink(missing_ok=True)
             self.transition("start")
+            missing = self.sup.start(bool(how.get("tracking")), time.monotonic(), self.io.alive)
+            if missing:
+                raise SessionError(f"supervision: not running: {', '.join(missing)}")
             self.reset_world(cmd)
             report["calibration"] = self.calibrate(out)
             report["plane"] = self.reconstruct()
@@ -186,20 +231,37 @@ class Session:
             while self.phases.phase not in ("done", "aborted"):
                 self.phases.handle("complete")  # the phases asked for are done; the rest are skipped
             code = "done"
-        except (Aborted, SessionError, OrchestratorError, protocol.DecodeError) as exc:
+        except Exception as exc:   # whatever failed (a bug included), the session ends disarmed and aborted
             self.disable_laser(str(exc))
-            self.send_program("stop")
+            if not isinstance(exc, (Aborted, SessionError, OrchestratorError, protocol.DecodeError)):
+                log.exception("orchestrator: the session failed")
+                exc = SessionError(f"{type(exc).__name__}: {exc}")
+            try:
+                self.send_program("stop")
+            except Exception:
+                log.exception("orchestrator: the stop program was not sent")
             self.detail = str(exc)
             log.warning("orchestrator: session aborted: %s", exc)
             if self.phases.can("abort"):
                 self.phases.handle("abort", str(exc))
             report["aborted"] = str(exc)
             code = "aborted"
+        if self.grant is not None:
+            self.disable_laser(f"session {code}")
+        self.sup.stop()
         report["status"] = code
         report.setdefault("summary", {})
-        (out / "session.json").write_text(json.dumps(report, indent=2, default=float))
-        if code == "aborted" and not (out / "result.json").exists():
-            (out / "result.json").write_text(json.dumps(report, indent=2, default=float))
+        report.setdefault("device_refusals", self.device_refusals())
+        try:
+            (out / "session.json").write_text(json.dumps(report, indent=2, default=float))
+            if code == "aborted" and not (out / "result.json").exists():
+                (out / "result.json").write_text(json.dumps(report, indent=2, default=float))
+        except OSError as exc:   # the phase still ends; the reason goes out on session/state
+            log.error("orchestrator: cannot write the session's files in %s: %s", out, exc)
+            self.detail = f"{self.detail}; result not written: {exc}" if self.detail else f"result not written: {exc}"
+            if self.phases.can("abort"):
+                self.phases.handle("abort", str(exc))
+            code = "aborted"
         return code
 
     def transition(self, event: str) -> None:
@@ -216,7 +278,7 @@ class Session:
             self.device = None
             reset_id = time.time_ns() & ((1 << 62) - 1)   # fresh for every reset, whoever started the session
             self.io.publish("sim/cmd/reset", m.SimReset(scenario=cmd.scenario, seed=cmd.seed, clock=clock,
-                                                        request_id=reset_id))
+                                                        request_id=reset_id, fidelity=cmd.fidelity))
             self.wait(lambda: self.device is not None and self.device.reset_id == reset_id
                       and self.device.state == "active", "the simulator reset", 60)
             self.ctrl = None
@@ -323,6 +385,14 @@ class Session:
     def treat(self, cmd: m.SessionCommand, plan: m.Plan) -> dict:
         how = self.cfg["scenarios"].get(cmd.scenario, {"mode": "automated", "tracking": False})
         targets = np.array([t.p_mm for t in plan.targets])
+        check = {"margin_um": 100.0, "manual_um": 500.0, **self.cfg.get("device_check", {})}   # session.yaml's
+        self.io.publish("device/cmd/plan", m.DevicePlan(
+            plan_id=plan.plan_id, tip_offset_mm=np.asarray(self.calibration.tip_offset_mm, float),
+            plane_normal=np.asarray(self.surface.normal, float), plane_point_mm=np.asarray(self.surface.point_mm, float),
+            target_ids=np.array([t.target_id for t in plan.targets], np.int64), targets_mm=targets,
+            zones=self.plan_zones, tracking=bool(how["tracking"]),
+            tolerance_um=float(check["manual_um"] if how["mode"] == "manual"
+                               else cmd.threshold_um + check["margin_um"])))
         self.permit_laser("treat")
         self.progress.begin("treatment", "targets burnt", total=len(plan.targets))
         pid = self.send_program("treat", targets_mm=targets, target_ids=np.array([t.target_id for t in plan.targets]),
@@ -347,12 +417,23 @@ class Session:
             self.wait(lambda: sum(e.fired for e in self.laser) >= burns, "the treatment's laser events", 10)
         except SessionError:   # counted otherwise (a manual trial's burns): the events there are all there is
             log.warning("orchestrator: %d laser events for %d burns", sum(e.fired for e in self.laser), burns)
+        self.disable_laser("treatment finished")
         fired = [e for e in self.laser if e.fired]
         end_ns = max((e.stamp_ns for e in fired), default=start_ns)
         self.send_program("stop")
         return {"start_ns": start_ns, "end_ns": end_ns, "time_s": (end_ns - start_ns) / 1e9,
                 "burns": len(fired), "refusals": dict(self.ctrl.refusals),
-                "device_refusals": sum(1 for e in self.laser if not e.fired)}
+                "device_refusals": self.device_refusals(),
+                "device_check_um": [round(e.check_error_um, 1) for e in fired]}
+
+    def device_refusals(self) -> dict:
+        """The device's refused shots of this session, counted by reason."""
+        out: dict[str, int] = {}
+        for e in self.laser:
+            if not e.fired:
+                for r in e.refusals:
+                    out[r] = out.get(r, 0) + 1
+        return out
 
     def progress_count(self) -> str:
         done, _ = self.progress.counts(self.ctrl)

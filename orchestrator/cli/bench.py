@@ -7,9 +7,8 @@ import os
 import time
 from pathlib import Path
 
-from orchestrator import report
 from orchestrator.cli.progress import Progress
-from orchestrator.cli.session import add_session_args, run_session
+from orchestrator.cli.session import add_session_args, fidelity_spec, run_session
 from orchestrator.cli.session_view import BenchView
 
 # (scenario, threshold_um, rate_hz): the paper's Table I settings with a fixed surface
@@ -19,6 +18,7 @@ PHANTOM = (("phantom", 100, 1.0),)
 
 
 def _completed(run_dir: Path) -> dict | None:
+    from orchestrator import report
     """A run's result when it completed (session.json says done, result.json validates), else None."""
     try:
         status = json.loads((run_dir / "session.json").read_text()).get("status")
@@ -57,6 +57,7 @@ def _on_dask(args: argparse.Namespace, settings, out: Path) -> tuple[list, list]
 
 
 def run_table(args: argparse.Namespace) -> int:
+    from orchestrator import report   # imported here: `micron` registers this verb at every start
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     settings = FIXED_SURFACE + (() if args.no_phantom else PHANTOM)
@@ -79,6 +80,8 @@ def run_table(args: argparse.Namespace) -> int:
                                             "pattern": None, "realtime": False, "quiet": True, "view": view})
                 view.start_run(f"{scenario} {threshold:g} um {rate:g} Hz seed {seed}")
                 done = _completed(Path(run.out)) if args.resume else None
+                if done is not None and done.get("fidelity") != fidelity_spec(run):
+                    done = None   # a run on another rig is not this table's
                 if done is not None:
                     view.print(f"bench: {run.out}: completed before, kept (--resume)")
                     code, result = 0, done
@@ -98,7 +101,8 @@ def run_table(args: argparse.Namespace) -> int:
     table["trials"] = args.trials
     table["wall_s"] = time.monotonic() - t0
     (out / "table1.json").write_text(json.dumps(table, indent=2))
-    text = (f"# Table I, reproduced ({args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
+    table["fidelity"] = fidelity_spec(args)
+    text = (f"# Table I, reproduced ({table['fidelity']} rig, {args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
             "## Errors from the true burn centres\n\n" + md + "\n\n## Errors from the post-operative image analysis "
             "(ellipse fit and k-means, as the paper scored)\n\n" + md_img + "\n")
     if failed:
@@ -108,6 +112,46 @@ def run_table(args: argparse.Namespace) -> int:
     print(text)
     print(f"bench: wrote {out / 'table1.md'}, {out / 'table1.json'}, {out / 'fig8.png'} ({table['wall_s']:.0f} s wall)")
     return 0 if not failed else 1
+
+
+def run_budget(args: argparse.Namespace) -> int:
+    """The error budget: one setting on the realistic rig, on the ideal rig, and with each effect off in turn."""
+    import statistics
+    from hardware_sim.fidelity import EFFECTS   # the effects' names only
+    out = Path(args.out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    effects = args.effects or list(EFFECTS)
+    variants = [("realistic", "realistic", []), ("ideal", "ideal", [])] + [(f"without {e}", "realistic", [e]) for e in effects]
+    rows = []
+    t0 = time.monotonic()
+    for label, fidelity, without in variants:
+        runs = []
+        for k in range(args.trials):
+            seed = args.seed0 + k
+            name = f"{args.scenario}-{args.threshold_um:g}um-{'-'.join([fidelity, *without])}-s{seed}"
+            run = argparse.Namespace(**{**vars(args), "fidelity": fidelity, "without": without, "seed": seed,
+                                        "out": str(out / name), "pattern": None, "realtime": False, "quiet": True})
+            done = _completed(Path(run.out)) if args.resume else None
+            code, result = (0, done) if done is not None else run_session(run)
+            if code == 0 and result is not None:
+                runs.append(result["summary"])
+        def agg(key):
+            vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
+            return (statistics.fmean(vals), min(vals), max(vals)) if vals else None
+        rows.append({"variant": label, "runs": len(runs), "mean_um": agg("mean_um"), "max_um": agg("max_um"),
+                     "time_s": agg("time_s"), "burnt": [f"{r['burnt']}/{r['planned']}" for r in runs]})
+    def cell(v, p=1):
+        return "-" if v is None else f"{v[0]:.{p}f} ({v[1]:.{p}f}-{v[2]:.{p}f})"
+    md = [f"| variant | runs | mean µm (range over seeds) | max µm | time s | burnt |", "|---|---|---|---|---|---|"]
+    md += [f"| {r['variant']} | {r['runs']} | {cell(r['mean_um'])} | {cell(r['max_um'])} | {cell(r['time_s'])} | "
+           f"{', '.join(r['burnt'])} |" for r in rows]
+    text = (f"# Error budget: {args.scenario} {args.threshold_um:g} um, seeds {args.seed0}..{args.seed0 + args.trials - 1}\n\n"
+            + "\n".join(md) + "\n")
+    (out / "budget.md").write_text(text)
+    (out / "budget.json").write_text(json.dumps({"rows": rows, "wall_s": time.monotonic() - t0}, indent=2))
+    print(text)
+    print(f"bench: wrote {out / 'budget.md'} ({time.monotonic() - t0:.0f} s wall)")
+    return 0 if all(r["runs"] == args.trials for r in rows) else 1
 
 
 def register(sub) -> None:
@@ -127,3 +171,10 @@ def register(sub) -> None:
     t.set_defaults(func=run_table, out="runs/table1")
     from orchestrator import bench_verbs
     bench_verbs.register(verbs)
+    b = verbs.add_parser("budget", help="one setting with each effect of the realistic rig off in turn")
+    add_session_args(b)
+    b.add_argument("--trials", type=int, default=1)
+    b.add_argument("--seed0", type=int, default=1, help="trial k uses seed seed0 + k")
+    b.add_argument("--effects", nargs="*", default=None, help="effects to switch off in turn (default: all)")
+    b.add_argument("--resume", action="store_true", help="keep the runs under --out that completed before")
+    b.set_defaults(func=run_budget, out="runs/budget")

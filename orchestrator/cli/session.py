@@ -3,10 +3,13 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from datetime import datetime
 from pathlib import Path
+
+import zenoh
 
 import protocol
 from orchestrator import report
@@ -35,6 +38,7 @@ class SessionRun:
         self.state: m.SessionState | None = None
         self.last_line = ""
         self.out_dir = ""    # ours, once start is sent: only our session's progress is printed
+        self.orchestrator_lost = False   # its liveliness token went away (the process or its link died)
 
     def on_state(self, sample) -> None:
         try:
@@ -58,6 +62,9 @@ class SessionRun:
     def run(self, cmd: m.SessionCommand, timeout_s: float) -> str:
         with zconfig.open_client(self.endpoint) as s:
             sub = s.declare_subscriber(K.key("session/state"), self.on_state)
+            alive = s.liveliness().declare_subscriber(
+                K.key("alive/orchestrator"),
+                lambda x: setattr(self, "orchestrator_lost", x.kind == zenoh.SampleKind.DELETE), history=True)
             sub_progress = s.declare_subscriber(K.key("session/progress"), self.on_progress)
             try:
                 # Another client's session running here: say so instead of following it (and, on
@@ -78,6 +85,8 @@ class SessionRun:
                             seen_running = True
                         if seen_running and st.phase in ("done", "aborted"):
                             return st.phase
+                    if seen_running and self.orchestrator_lost:
+                        return "orchestrator_lost"
                     elif (st is not None and not seen_running and st.phase not in IDLE_PHASES
                           and st.detail.startswith("start refused")):
                         return "busy"   # another client's start got there first
@@ -89,6 +98,7 @@ class SessionRun:
                 return "timeout"
             finally:
                 sub.undeclare()
+                alive.undeclare()
                 sub_progress.undeclare()
 
 
@@ -98,6 +108,22 @@ def running_orchestrator(endpoint: str) -> bool:
     if not wait_port(*endpoint_port(endpoint), timeout_s=0.3):
         return False
     return "orchestrator" in collect_heartbeats(endpoint, seconds=1.5, until={"orchestrator"})
+
+
+def bad_args(args: argparse.Namespace) -> str | None:
+    """What is wrong with the session's parameters, in one line, or None: checked before anything starts."""
+    problem = m.start_problem(args.scenario, float(args.threshold_um), float(args.rate_hz), int(args.seed))
+    if problem:
+        return f"--{problem[0].replace('_', '-')}: {problem[1]}"
+    if args.pattern:
+        from orchestrator import patterns
+        try:
+            patterns.load_targets(args.pattern)
+        except patterns.PatternFileError as exc:
+            return f"--pattern: {exc}"
+    if not args.timeout > 0:
+        return f"--timeout: {args.timeout} is not > 0"
+    return None
 
 
 def wait_for_start(launcher: Launcher, endpoint: str, view) -> tuple[list[str], str]:
@@ -154,6 +180,10 @@ def start_router(launcher: Launcher, endpoint: str, out: Path) -> None:
 
 def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]:
     """`watch`: a context (scoring's TruthWatch) that needs the router up; it is entered once it is."""
+    problem = bad_args(args)
+    if problem:
+        print(f"session: {problem}", file=sys.stderr)
+        return 2, None
     out = Path(args.out) if args.out else Path("runs") / datetime.now().strftime(
         f"%Y%m%d-%H%M%S-{args.scenario}-s{args.seed}")
     out = out.resolve()
@@ -167,7 +197,9 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
         if not running_orchestrator(endpoint):
             launcher = Launcher(endpoint=endpoint, log_dir=out / "logs",
                                 env={"MICRON_CLOCK": "realtime" if args.realtime else "accelerated",
-                                     "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed)})
+                                     "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed),
+                                     # its own set, accelerated: the router enforces; counting would slow the lockstep
+                                     "MICRON_ROUTER_AUDIT": os.environ.get("MICRON_ROUTER_AUDIT", "0")})
             for warning in preflight.monitor_ports():
                 view.print(f"session: {warning}")
             start_router(launcher, endpoint, out)
@@ -184,7 +216,8 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
                 cmd = m.SessionCommand(command="start", scenario=args.scenario, threshold_um=float(args.threshold_um),
                                        rate_hz=float(args.rate_hz), seed=int(args.seed),
                                        pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
-                                       out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""))
+                                       out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""),
+                                       fidelity=fidelity_spec(args))
                 t0 = time.monotonic()
                 run = SessionRun(endpoint, quiet=args.quiet, view=view)
                 phase = run.run(cmd, args.timeout)
@@ -203,6 +236,22 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
               f"{st.out_dir}); nothing was started: wait for it to end, or abort it", file=sys.stderr)
         return 2, None
     result_path = out / "result.json"
+    if phase == "orchestrator_lost":
+        # its link may be what died, not the process: give it the time to write its own result
+        deadline = time.monotonic() + 3.0
+        while not result_path.exists() and time.monotonic() < deadline:
+            time.sleep(0.1)
+    if phase == "orchestrator_lost" and not result_path.exists():
+        # nobody else can say it: the session ended with its orchestrator (the device disarmed on its
+        # own when the permit lapsed)
+        st = run.state
+        result_path.write_text(json.dumps({
+            "status": "aborted", "aborted": "the orchestrator is gone (its liveliness token was withdrawn)",
+            "scenario": args.scenario, "seed": args.seed, "threshold_um": args.threshold_um, "rate_hz": args.rate_hz,
+            "last_state": {"phase": st.phase, "planned": st.planned, "burnt": st.burnt} if st else None,
+            "summary": {}}, indent=2))
+    if phase == "orchestrator_lost":
+        phase = "aborted"
     result = json.loads(result_path.read_text()) if result_path.exists() else None
     if result is not None:
         result.setdefault("wall_s", wall)
@@ -226,7 +275,30 @@ def cmd_session(args: argparse.Namespace) -> int:
     return code
 
 
+# Opt-in until a default-config `make run` is shown to burn every target on the realistic rig
+# (docs/fidelity.md says where that stands).
+DEFAULT_FIDELITY = "ideal"
+
+
+def fidelity_spec(args: argparse.Namespace) -> str:
+    """`--fidelity` with `--without` effects: `realistic`, `ideal` or `realistic-<effect>-...`."""
+    spec = "-".join([getattr(args, "fidelity", DEFAULT_FIDELITY), *(getattr(args, "without", None) or [])])
+    from hardware_sim.fidelity import parse_fidelity   # the profile and effect names only
+    parse_fidelity(spec)
+    return spec
+
+
+def _effects() -> tuple[str, ...]:
+    from hardware_sim.fidelity import EFFECTS
+    return EFFECTS
+
+
 def add_session_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--fidelity", choices=("realistic", "ideal"), default=DEFAULT_FIDELITY,
+                   help="the simulated rig: realistic (hidden geometry, motors, latency, optics) or ideal "
+                        f"(the software's own model; default {DEFAULT_FIDELITY}); recorded in result.json")
+    p.add_argument("--without", nargs="*", default=[], choices=_effects(), metavar="EFFECT",
+                   help="effects of the realistic rig switched off (the error budget): " + ", ".join(_effects()))
     p.add_argument("--scenario", choices=("clamped", "handheld", "manual", "phantom"), default="clamped")
     p.add_argument("--threshold-um", type=float, default=100.0)
     p.add_argument("--rate-hz", type=float, default=1.0, help="manual firing rate")

@@ -51,8 +51,10 @@ class NotConnected(DriverError):
 class Commands:
     """What the device node hands to `write` for one tick (the device command keys)."""
     goal: m.Goal | None = None
-    enable: m.DeviceEnable | None = None
-    fire: list[m.LaserFire] = field(default_factory=list)     # already checked by the device node
+    enable: m.DeviceEnable | None = None                      # the servo
+    laser_armed: bool | None = None                           # the device's arming decision, when it changed
+    # (fire, the device's aim check in um) already checked by the device node's safety
+    fire: list[tuple[m.LaserFire, float]] = field(default_factory=list)
     operator: m.OperatorTargets | None = None
 
 
@@ -147,8 +149,8 @@ class Driver(ABC):
     def stamp_ns(self) -> int:
         """The device clock now."""
 
-    def reset(self, scenario: str, seed: int) -> Result:
-        """Rebuild the world (simulators only)."""
+    def reset(self, scenario: str, seed: int, fidelity: str = "ideal") -> Result:
+        """Rebuild the world (simulators only) on a fidelity profile (an opaque name to the device)."""
         return self._fail(f"{self.name}: reset is only for simulators")
 
     def status(self, clock: str) -> m.DeviceStatus:

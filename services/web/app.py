@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import asyncio
 import json
-import math
 import struct
 import threading
 import time
@@ -30,6 +29,7 @@ from fastapi.responses import FileResponse, JSONResponse
 from fastapi.staticfiles import StaticFiles
 
 from protocol import messages as m
+from services.web.guard import Guard, GuardMiddleware
 
 STATIC = Path(__file__).resolve().parent / "static"
 SCENARIOS_DIR = Path(__file__).resolve().parents[2] / "configs" / "scenarios"
@@ -60,8 +60,9 @@ def session_command(body: dict, runs_dir: Path, current_out_dir: str = "") -> m.
         seed = int(body.get("seed", 1))
     except (TypeError, ValueError):
         raise ValueError("threshold_um and rate_hz must be numbers, seed an integer") from None
-    if not (math.isfinite(threshold_um) and threshold_um > 0 and math.isfinite(rate_hz) and rate_hz > 0):
-        raise ValueError("threshold_um and rate_hz must be positive")
+    problem = m.start_problem(scenario, threshold_um, rate_hz, seed)
+    if problem:
+        raise ValueError(f"{problem[0]}: {problem[1]}")
     pattern = str(body.get("pattern") or "").strip()
     if pattern:
         p = Path(pattern).expanduser().resolve()
@@ -170,8 +171,11 @@ async def _until_closed(ws: WebSocket) -> None:
         return
 
 
-def create_app(hub: Hub) -> FastAPI:
+def create_app(hub: Hub, guard: Guard | None = None) -> FastAPI:
+    """`guard`: the token, Host and Origin checks (services/web/guard.py) every request passes first."""
     app = FastAPI(title="micron web monitor", docs_url=None, redoc_url=None, openapi_url=None)
+    if guard is not None:
+        app.add_middleware(GuardMiddleware, guard=guard)
     app.mount("/static", StaticFiles(directory=STATIC), name="static")
 
     @app.get("/")

@@ -35,9 +35,11 @@ def _pose(i: int) -> m.AsapPose:
 def test_measured_cp_on_the_rmw_zenoh_key_with_liveliness(endpoint, launch, tmp_path):
     launch(only=["ros2"], env={"MICRON_ROS2_POSE_HZ": "0"})
     got: list[zenoh.Sample] = []
-    with zenoh.open(zconfig.client_config(endpoint)) as s:
+    # a ROS 2 tool is a read-only viewer (the monitor identity); the poses come as the device's
+    with zenoh.open(zconfig.client_config(endpoint, "monitor")) as s, \
+            zenoh.open(zconfig.client_config(endpoint, "device")) as dev:
         sub = s.declare_subscriber(MEASURED_CP, got.append)
-        pose_pub = s.declare_publisher(f"{NS}/device/asap/pose")
+        pose_pub = dev.declare_publisher(f"{NS}/device/asap/pose")
         deadline = time.monotonic() + 30
         while not pose_pub.matching_status.matching and time.monotonic() < deadline:
             time.sleep(0.1)     # the service is up once it subscribes to the pose
@@ -51,7 +53,7 @@ def test_measured_cp_on_the_rmw_zenoh_key_with_liveliness(endpoint, launch, tmp_
             time.sleep(0.05)
         assert len(got) == 6, f"{len(got)} samples\n{service_logs(tmp_path)}"
 
-        tokens = [str(r.ok.key_expr) for r in s.liveliness().get("@ros2_lv/**", timeout=5) if r.ok is not None]
+        tokens = [str(r.ok.key_expr) for r in s.liveliness().get("@ros2_lv/0/**", timeout=5) if r.ok is not None]
 
         # read-only: nothing of the service listens on a ROS key (a command topic a ROS user might try)
         probes = [s.declare_publisher(f"0/micron/rig0/{name}/geometry_msgs::msg::dds_::PoseStamped_/{POSE_HASH}")
