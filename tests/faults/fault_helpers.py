@@ -81,7 +81,7 @@ class Rig:
                                  env={"MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
                                       "MICRON_SESSION_CONFIG": str(ROOT / "configs" / "session-quick.yaml"),
                                       "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full")})
-        self.launcher.start()
+        self.launcher.start(timeout_s=60.0)   # a loaded machine starts the router slowly
         self.ready(RIG)
         self.session = zconfig.open_client(self.ep)
         self.watch = Watch(self.session)

@@ -123,7 +123,7 @@ def test_router_killed(rt):
         assert w.wait(lambda: len(w.burns()) - n0 >= 3, 240), "treatment never burnt 3"
         with w.lock:
             stamp0 = w.stamp
-            shots0 = w.statuses[-1][1].shots_fired
+        shots0 = len(w.burns()) - n0          # this run's burns, as the device counts them (shots_fired)
         t0 = time.monotonic()
         rt.kill("router")
         time.sleep(1.0)
