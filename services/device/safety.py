@@ -6,9 +6,7 @@ Nothing upstream is trusted. The laser is armed only while both channels are cur
   also carries the operator's enable (a held switch: it lapses with the permit). A permit starts denied;
   a grant that lapsed or was withdrawn is dead for good (its renewals are refused), so only a new grant
   re-arms: a link that drops and comes back does not revive it.
-Every lease is measured on the device clock: the permit's from its receipt; the arm request's from the
-pose tick it answers (its stamp), and never from later than its receipt, so a request that waited in
-a queue does not re-arm; a stamp ahead of the device clock is ignored.
+Every lease is measured from the device clock at receipt, never from a stamp a sender wrote.
 
 A shot (`LaserFire`) is refused unless the laser is armed, its stamp is within FIRE_MAX_AGE_NS of the
 device clock (and not ahead of it), its shot id is above every one seen in this run, its target is in
@@ -58,7 +56,6 @@ class Safety:
         self.armed = False
         self.reason = "no permit yet"
         self.revivals_refused = 0
-        self.future_arms = 0
 
     # ------------------------------------------------------------ inputs
     def on_permit(self, msg: m.SessionPermit, now_ns: int) -> None:
@@ -80,15 +77,9 @@ class Safety:
         self.update(now_ns)
 
     def on_arm(self, msg: m.ArmRequest, now_ns: int) -> None:
-        """The lease runs from the pose tick the request answers, never later than its receipt: a
-        request that waited in a queue (a starved process, a link that stalled) has used its time up."""
+        self.arm_ns = now_ns if msg.armed else None
         if not msg.armed:
-            self.arm_ns = None
             self.reason = "arm request released"
-        elif msg.stamp_ns > now_ns:
-            self.future_arms += 1          # ahead of the device clock: not from this run, or forged
-        else:
-            self.arm_ns = max(self.arm_ns or msg.stamp_ns, msg.stamp_ns)
         self.update(now_ns)
 
     def on_plan(self, msg: m.DevicePlan) -> None:

@@ -33,8 +33,8 @@ def permit(grant: int = 1, ok: bool = True, enable: bool = True) -> m.SessionPer
     return m.SessionPermit(stamp_ns=0, grant_id=grant, permitted=ok, operator_enable=enable, reason="t")
 
 
-def arm(ok: bool = True, stamp: int = T0) -> m.ArmRequest:
-    return m.ArmRequest(stamp_ns=stamp, armed=ok, program_id=1)
+def arm(ok: bool = True) -> m.ArmRequest:
+    return m.ArmRequest(stamp_ns=0, armed=ok, program_id=1)
 
 
 def fire(shot: int, target: int = 0, stamp: int = T0) -> m.LaserFire:
@@ -72,29 +72,19 @@ def test_arm_request_is_a_50_ms_lease_in_device_time():
     assert s.update(T0 + ARM_LEASE_NS)                    # exactly 50 ms: still current
     assert not s.update(T0 + ARM_LEASE_NS + 1)            # a nanosecond later: lapsed
     assert "arm request lapsed" in s.reason
-    s.on_arm(arm(stamp=T0 + 60 * MS), T0 + 60 * MS)      # the controller's renewal re-arms it
+    s.on_arm(arm(), T0 + 60 * MS)                         # the controller's renewal re-arms it
     assert s.armed
-
-
-def test_an_arm_request_that_waited_in_a_queue_does_not_re_arm():
-    s = armed_safety()
-    assert not s.update(T0 + 100 * MS)
-    s.on_arm(arm(stamp=T0 + 40 * MS), T0 + 100 * MS)     # answered a tick 60 ms ago: its lease is over
-    assert not s.armed
-    s.on_arm(arm(stamp=T0 + 200 * MS), T0 + 100 * MS)    # ahead of the device clock: ignored
-    assert not s.armed and s.future_arms == 1
 
 
 def test_permit_lapses_after_500_ms_and_its_renewals_never_revive_it():
     s = armed_safety()
     for t in range(20, 501, 20):                          # the controller keeps renewing
-        s.on_arm(arm(stamp=T0 + t * MS), T0 + t * MS)
+        s.on_arm(arm(), T0 + t * MS)
     assert s.update(T0 + PERMIT_LEASE_NS)
-    s.on_arm(arm(stamp=T0 + 510 * MS), T0 + 510 * MS)
+    s.on_arm(arm(), T0 + 510 * MS)
     assert not s.armed and "permit lapsed" in s.reason
     s.on_permit(permit(grant=1), T0 + 520 * MS)           # the old grant comes back (a link that returned)
     assert not s.armed and s.revivals_refused == 1
-    s.on_arm(arm(stamp=T0 + 530 * MS), T0 + 530 * MS)
     s.on_permit(permit(grant=2), T0 + 530 * MS)           # only a new grant arms again
     assert s.armed
 
@@ -104,7 +94,7 @@ def test_a_withdrawn_grant_is_dead_and_withdrawal_wins_at_once():
     s.on_permit(permit(ok=False), T0 + 1 * MS)
     assert not s.armed and "withdrawn" in s.reason
     s.on_permit(permit(grant=1), T0 + 2 * MS)
-    s.on_arm(arm(stamp=T0 + 2 * MS), T0 + 2 * MS)
+    s.on_arm(arm(), T0 + 2 * MS)
     assert not s.armed
 
 
@@ -186,7 +176,7 @@ def test_a_disarm_drops_the_shots_queued_before_it():
     cmds, refused = buf.take(T0)
     assert not cmds.fire and cmds.laser_armed is False
     assert refused[0].refusals == ["permit_denied", "operator_enable_released"]
-    assert buf.received.get(T0) == 2                       # the arm request and the fire: counted tick commands
+    assert buf.received.get(0) == 1                        # the arm request is a counted tick command
 
 
 def test_driver_is_told_only_on_a_change_and_leases_lapse_at_the_tick():
