@@ -110,9 +110,9 @@ services:
     external: ["*/**", "@ros2_lv/**"]
 clients:
   - name: cli
-    doc: "`micron session`, `calibrate`, `bench`, `status`, `sim rate`: start and watch a session; `calibrate` also reads truth to print beside the estimate"
+    doc: "`micron session`, `calibrate`, `bench`, `status`, `sim rate`: start and watch a session (`calibrate` reads truth beside the estimate as the scoring identity)"
     publishes: [session/cmd]
-    subscribes: [session/state, session/progress, "*/heartbeat", vision/result, sim/truth/state, device/asap/pose,
+    subscribes: [session/state, session/progress, "*/heartbeat", router/status, vision/result, device/asap/pose,
                  device/camera/left]
     watches: [alive/orchestrator]
   - name: replay

@@ -199,7 +199,7 @@ class Session:
         self.laser.clear()
         self.phases = PhaseMachine()
         out = Path(cmd.out_dir)
-        report: dict = {"scenario": cmd.scenario, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
+        report: dict = {"scenario": cmd.scenario, "fidelity": cmd.fidelity, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
                         "rate_hz": cmd.rate_hz, "versions": rep.default_versions()}
         plan = None
         how = self.cfg["scenarios"].get(cmd.scenario, {"tracking": False})
@@ -278,7 +278,7 @@ class Session:
             self.device = None
             reset_id = time.time_ns() & ((1 << 62) - 1)   # fresh for every reset, whoever started the session
             self.io.publish("sim/cmd/reset", m.SimReset(scenario=cmd.scenario, seed=cmd.seed, clock=clock,
-                                                        request_id=reset_id))
+                                                        request_id=reset_id, fidelity=cmd.fidelity))
             self.wait(lambda: self.device is not None and self.device.reset_id == reset_id
                       and self.device.state == "active", "the simulator reset", 60)
             self.ctrl = None
