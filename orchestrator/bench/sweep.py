@@ -304,7 +304,7 @@ def run_sweep(args: argparse.Namespace) -> int:
 
 def register(verbs) -> None:
     p = verbs.add_parser("sweep", help="a grid of sessions (scenarios x thresholds x variants x seeds) on Dask")
-    p.add_argument("grid", help="the grid, YAML (see orchestrator/sweep.py)")
+    p.add_argument("grid", help="the grid, YAML (see orchestrator/bench/sweep.py)")
     p.add_argument("--workers", type=int, default=2, help="local Dask worker processes (one rig each)")
     p.add_argument("--scheduler", default=None, help="an existing Dask scheduler's address (tcp://host:8786)")
     p.add_argument("--out", default="runs/sweep")

@@ -36,7 +36,7 @@ def _completed(run_dir: Path) -> dict | None:
 
 def _on_dask(args: argparse.Namespace, settings, out: Path) -> tuple[list, list]:
     """The table's sessions as a sweep's tasks (the same runs, seeds and folders), on Dask workers."""
-    from orchestrator import sweep
+    from orchestrator.bench import sweep
     env = {k: os.environ[k] for k in ("MICRON_SESSION_CONFIG",) if k in os.environ}
     tasks = [sweep.Task(scenario, float(threshold), float(rate), "default", args.seed0 + trial, env=env,
                         out=str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{args.seed0 + trial}"),
@@ -169,8 +169,11 @@ def register(sub) -> None:
                    help="run the sessions on this many local Dask workers (micron bench sweep's path)")
     t.add_argument("--scheduler", default=None, help="run the sessions on this Dask cluster (tcp://host:8786)")
     t.set_defaults(func=run_table, out="runs/table1")
-    from orchestrator import bench_verbs
-    bench_verbs.register(verbs)
+    # profile, latency and sweep: each module registers its own verb
+    from orchestrator.bench import latency, sweep
+    from orchestrator.cli import bench_profile
+    for mod in (bench_profile, latency, sweep):
+        mod.register(verbs)
     b = verbs.add_parser("budget", help="one setting with each effect of the realistic rig off in turn")
     add_session_args(b)
     b.add_argument("--trials", type=int, default=1)

@@ -4,7 +4,7 @@ import json
 import numpy as np
 
 from orchestrator import cli
-from orchestrator.latency import analyse
+from orchestrator.bench.latency import analyse
 from protocol import messages as m
 from services.recorder.mcap_writer import SessionRecorder
 from tests.recorder.rec_helpers import NS, pose

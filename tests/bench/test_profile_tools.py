@@ -1,7 +1,7 @@
 """The profiler's parts that do not need a session: py-spy's collapsed stacks, /proc CPU."""
 import os
 
-from orchestrator.profile_cli import cpu_s, top_functions
+from orchestrator.cli.bench_profile import cpu_s, top_functions
 
 
 def test_top_functions_inclusive_and_self(tmp_path):

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-from orchestrator import cli, sweep
+from orchestrator import cli
+from orchestrator.bench import sweep
 from tests.e2e_helpers import ROOT, short_pattern
 
 
