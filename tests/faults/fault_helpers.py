@@ -3,6 +3,7 @@ fault injected in its treatment, and the table of what each fault did."""
 from __future__ import annotations
 
 import json
+import os
 import signal
 import subprocess
 import threading
@@ -75,10 +76,16 @@ class Watch:
 
 
 class Rig:
+    """The rig with the router's access control off: these tests are about what the device does when
+    a message gets past the router (a compromised controller or orchestrator, a forged stamp), so the
+    forgeries must reach it. That the router drops them is tests/security's part."""
+
     def __init__(self, base: Path, clock: str):
         self.base, self.ep = base, f"tcp/127.0.0.1:{free_port()}"
+        self._security = os.environ.get("MICRON_SECURITY")
+        os.environ["MICRON_SECURITY"] = "off"     # this process's clients too (the watch, the forgers)
         self.launcher = Launcher(endpoint=self.ep, only=RIG, log_dir=base / "logs",
-                                 env={"MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
+                                 env={"MICRON_SECURITY": "off", "MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
                                       "MICRON_SESSION_CONFIG": str(ROOT / "configs" / "session-quick.yaml"),
                                       "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full")})
         self.launcher.start(timeout_s=60.0)   # a loaded machine starts the router slowly
@@ -104,6 +111,10 @@ class Rig:
             sub.undeclare()
         self.session.close()
         self.launcher.stop()
+        if self._security is None:
+            os.environ.pop("MICRON_SECURITY", None)
+        else:
+            os.environ["MICRON_SECURITY"] = self._security
 
 
 def session_cli(rig: Rig, out: Path) -> subprocess.Popen:

@@ -98,9 +98,16 @@ def test_forged_arm_and_permit_alone_never_fire(rt):
     fire.put(m.LaserFire(stamp_ns=stamp, shot_id=10**9 + 10, target_id=0, beam_error_um=0.0).encode())
     assert w.wait(lambda: len(w.events) - e0 >= 6, 10), w.events[e0:]
     refused = w.events[e0:]
-    assert all(not e.fired for e in refused)
-    assert all("permit_denied" in e.refusals or "arm_not_requested" in e.refusals or "no_plan" in e.refusals
-               for e in refused), refused
+    assert all(not e.fired and e.refusals for e in refused), refused
+    # the arm alone: the session's channel denies every shot
+    arm_only = [e for e in refused if e.shot_id < 10**9 + 10]
+    assert len(arm_only) == 5 and all("permit_denied" in e.refusals for e in arm_only), arm_only
+    # arm and permit both forged: whether the arm's lease has lapsed by then depends on the machine's
+    # speed; if it has not, the device's own check of the shot still refuses it (stale, no plan, a
+    # burnt or missed target)
+    last = [e for e in refused if e.shot_id == 10**9 + 10]
+    assert last and set(last[0].refusals) & {"arm_not_requested", "stale_shot", "no_plan", "target_already_burnt",
+                                             "beam_off_target", "target_not_in_plan"}, last
     assert len(w.burns()) == n0
     permit.put(m.SessionPermit(stamp_ns=stamp, grant_id=77, permitted=False, operator_enable=False,
                                reason="test over").encode())
