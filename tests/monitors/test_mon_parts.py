@@ -25,7 +25,7 @@ def test_page_commands_become_session_commands(tmp_path):
     assert abort.command == "abort" and abort.out_dir == "/runs/a"
     assert "clamped" in scenarios() and "base" not in scenarios()
     for bad, why in (({"command": "fire"}, "command"), ({"command": "start", "scenario": "mars"}, "scenario"),
-                     ({"command": "start", "threshold_um": "nan"}, "positive"),
+                     ({"command": "start", "threshold_um": "nan"}, "finite number"),
                      ({"command": "start", "seed": "x"}, "integer"),
                      ({"command": "start", "pattern": str(tmp_path / "none.json")}, "not found")):
         with pytest.raises(ValueError, match=why):

@@ -83,13 +83,22 @@ def test_bridge_serves_the_3d_scene_with_valid_schemas(endpoint, launch, tmp_pat
     items = [(r.topic, r.data) for r in reading.messages(rec.path)
              if r.topic.endswith(("vision/calibration", "vision/surface", "session/plan", "device/asap/pose"))]
 
-    with zenoh.open(zconfig.client_config(endpoint)) as s:
+    # each key from the identity the router lets write it (the device's poses, vision's calibration and
+    # surface, the orchestrator's plan)
+    owner = {"device/asap/pose": "device", "vision/calibration": "vision", "vision/surface": "vision",
+             "session/plan": "orchestrator"}
+    sessions = {who: zenoh.open(zconfig.client_config(endpoint, identity=who)) for who in set(owner.values())}
+    try:
         def publish():   # the poses after the rest: keys travel apart, so their order is not kept
             for topic, data in sorted(items, key=lambda x: x[0].endswith("asap/pose")):
-                s.put(topic, data)
+                who = next(v for k, v in owner.items() if topic.endswith(k))
+                sessions[who].put(topic, data)
                 if topic.endswith("session/plan"):
                     time.sleep(0.5)
         got = asyncio.run(_client(port, publish))
+    finally:
+        for s in sessions.values():
+            s.close()
 
     chans = got["channels"]
     for topic, schema in SCENE.items():
