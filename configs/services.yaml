@@ -85,7 +85,7 @@ services:
     doc: the web monitor (cameras, plan, burns, start / pause / abort), port 8080 or MICRON_WEB_PORT
     publishes: [session/cmd]
     subscribes: ["*/heartbeat", session/state, session/progress, session/plan, controller/state, device/status,
-                 device/cmd/laser, device/laser/event, scoring/result, vision/calibration, tracker/pose,
+                 device/cmd/laser, device/cmd/arm, device/cmd/permit, device/laser/event, scoring/result, vision/calibration, tracker/pose,
                  vision/result, device/camera/left, device/camera/right]
     compose:
       environment: {MICRON_WEB_HOST: 0.0.0.0, MICRON_RUNS_DIR: /app/runs}
@@ -122,5 +122,5 @@ clients:
   - name: monitor
     doc: "`micron monitor` and examples/monitor.py: read-only views"
     subscribes: ["*/heartbeat", session/state, session/progress, session/plan, controller/state, device/status,
-                 device/cmd/laser, device/laser/event, scoring/result, vision/calibration, tracker/pose,
+                 device/cmd/laser, device/cmd/arm, device/cmd/permit, device/laser/event, scoring/result, vision/calibration, tracker/pose,
                  vision/result]

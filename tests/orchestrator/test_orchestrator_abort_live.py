@@ -69,8 +69,10 @@ def rig(tmp_path_factory):
     try:
         beats = wait_for_services(SERVICES, ep, timeout_s=60)
         assert set(SERVICES) <= set(beats), f"silent: {set(SERVICES) - set(beats)}"
-        with zconfig.open_client(ep) as s:
-            yield s, Watch(s), base, ep
+        # commands as the operator's `cli`; the arming is watched as a `monitor` (the router lets cli
+        # write session/cmd but not read the device's channels)
+        with zconfig.open_client(ep) as s, zconfig.open_client(ep, identity="monitor") as viewer:
+            yield s, Watch(viewer), base, ep
     finally:
         launcher.stop()
 
