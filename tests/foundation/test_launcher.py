@@ -74,7 +74,7 @@ def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
             s.declare_subscriber("micron/rig0/*/heartbeat",
                                  lambda x: beats.__setitem__(str(x.key_expr).split("/")[2],
                                                              msgpack.unpackb(x.payload.to_bytes())))
-            while time.monotonic() < deadline and set(beats) < names:
+            while time.monotonic() < deadline and not names <= set(beats):   # the router beats too
                 time.sleep(0.1)
             assert names <= set(beats), f"no heartbeat from {names - set(beats)}; log:\n{(tmp_path / 'up.log').read_text()}"
             for name in names:
