@@ -123,8 +123,8 @@ def open_client(connect: str | None = None, identity: str | None = None) -> zeno
         endpoints = _list(_get(conf, "connect/endpoints"))
         who = identity or default_identity()
         if not secured() or not any(_reachable(e) for e in endpoints):
-            raise CredentialError(f"identity {who!r}: no router reachable at {', '.join(endpoints)}; start one "
-                                  f"(`micron up`) or set MICRON_ZENOH_CONNECT") from None
+            raise CredentialError(f"cannot reach a Zenoh router at {', '.join(endpoints)} (as {who!r}): nothing "
+                                  f"answers there; start one (`micron up`) or set MICRON_ZENOH_CONNECT") from None
         raise CredentialError(
             f"identity {who!r}: the router at {', '.join(endpoints)} refused its credentials (password or "
             f"certificate); run with the router's state folder (MICRON_STATE_DIR, now {C.state_dir()}) or "

@@ -3,6 +3,7 @@ router refused (who tried to write or query what it may not), from `router/statu
 from __future__ import annotations
 
 import argparse
+import sys
 import time
 
 from orchestrator.cli.flags import add_connection_flags
@@ -57,7 +58,7 @@ def cmd_status(args: argparse.Namespace) -> int:
         beats = collect_heartbeats(endpoint=args.endpoint, seconds=args.seconds)
         refused = router_refusals(args.endpoint, 1.5) if beats else None
     except CredentialError as exc:
-        print(f"status: {exc}")
+        print(f"micron status: {exc}", file=sys.stderr)
         return 2
     print_status(beats, [s.name for s in graph.services() if not s.optional or s.name in beats])
     if beats:
