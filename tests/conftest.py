@@ -23,6 +23,14 @@ def endpoint(monkeypatch) -> str:
 
 
 @pytest.fixture
+def without_acl(monkeypatch):
+    """The router's access control and passwords off, for this test's router, services and clients: for
+    tests about a service's own behaviour that play every key from one client (the recorder's inputs, a
+    replay), which the router would rightly refuse; tests/security holds what the router enforces."""
+    monkeypatch.setenv("MICRON_SECURITY", "off")
+
+
+@pytest.fixture
 def launch(endpoint, tmp_path):
     """Start (a subset of) the service set as real processes; always stopped at the end."""
     started: list[Launcher] = []

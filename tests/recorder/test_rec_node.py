@@ -30,7 +30,7 @@ def _wait_file(path, tmp_path, timeout_s=10.0):
     raise AssertionError(f"{path} not closed\n{service_logs(tmp_path)}")
 
 
-def test_a_file_per_session(endpoint, launch, tmp_path):
+def test_a_file_per_session(without_acl, endpoint, launch, tmp_path):
     launch(only=["recorder"], env={"MICRON_RECORD_SKIP_LIVENESS": "1"})
     _wait_recorder(endpoint, tmp_path)
     out_dir = tmp_path / "run1"
@@ -64,7 +64,7 @@ def test_a_file_per_session(endpoint, launch, tmp_path):
     assert all(abs(r.log_time_ns - time.time_ns()) < 60e9 for r in poses)           # receive time, wall clock
 
 
-def test_out_file_until_sigterm(endpoint, launch, tmp_path):
+def test_out_file_until_sigterm(without_acl, endpoint, launch, tmp_path):
     out = tmp_path / "all.mcap"
     la = launch(only=["recorder"], env={"MICRON_RECORD_OUT": str(out)})
     _wait_recorder(endpoint, tmp_path)

@@ -93,7 +93,7 @@ def _micron() -> list[str]:
     return [str(exe)] if exe.exists() else [sys.executable, "-m", "orchestrator.cli"]
 
 
-def test_replay_through_a_router_keeps_the_timing(endpoint, launch, tmp_path):
+def test_replay_through_a_router_keeps_the_timing(without_acl, endpoint, launch, tmp_path):
     """`micron replay` publishes; a plain zenoh subscriber sees the recorded gaps (scaled by rate)."""
     gap_s, n = 0.020, 40
     path = write_timed(tmp_path / "even.mcap",
@@ -154,7 +154,7 @@ def test_command_keys_are_left_out_unless_asked(tmp_path):
         [key("device/cmd/goal"), key("device/cmd/laser"), key("device/asap/pose")]
 
 
-def test_replay_goes_to_its_own_namespace_and_keeps_commands_from_a_live_device(endpoint, launch, tmp_path):
+def test_replay_goes_to_its_own_namespace_and_keeps_commands_from_a_live_device(without_acl, endpoint, launch, tmp_path):
     from protocol import messages as m
     goal = m.Goal(stamp_ns=1, tip_mm=[0, 0, 0], rcm_mm=[0, 0, 5], offset_mm=[0, 0, 54], hold=False, commands=0)
     path = write_timed(tmp_path / "rec.mcap", [(0.0, "device/asap/pose", pose(0).encode()),

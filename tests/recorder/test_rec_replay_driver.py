@@ -108,7 +108,7 @@ def test_cut_short_recording_and_clock_restart(tmp_path):
     assert 0 < len(part) < n and part == list(range(len(part)))
 
 
-def test_device_node_serves_a_replay(endpoint, launch, tmp_path):
+def test_device_node_serves_a_replay(without_acl, endpoint, launch, tmp_path):
     """`micron service hardware_sim --driver replay` with MICRON_REPLAY_FILE: subscribers see the poses."""
     import os
     import signal
