@@ -27,7 +27,7 @@ def _frames(n: int):
     return out, w.truth(), plane, H
 
 
-def test_tracker_node_answers_every_frame(endpoint, launch, tmp_path):
+def test_tracker_node_answers_every_frame(without_acl, endpoint, launch, tmp_path):
     frames, tr, plane, H = _frames(14)
     launch(only=["tracker"])
     got: queue.Queue = queue.Queue()
