@@ -32,7 +32,7 @@ services:
                 sim/truth/state, sim/truth/burn, sim/truth/postop]
     subscribes: [device/cmd/goal, device/cmd/enable, device/cmd/operator, device/cmd/laser, device/cmd/arm,
                  device/cmd/permit, device/cmd/plan, tracker/pose, sim/cmd/reset, sim/cmd/postop]
-    watches: [lockstep/*]
+    watches: [lockstep/*, alive/orchestrator]
   - name: vision
     entry: services.vision.node:main
     command: [micron, service, vision]

@@ -208,7 +208,7 @@ class Session:
             for stale in ("result.json", "session.json", "score.json"):
                 (out / stale).unlink(missing_ok=True)
             self.transition("start")
-            missing = self.sup.start(bool(how.get("tracking")), time.monotonic(), self.io.alive)
+            missing = self.sup.start(bool(how.get("tracking")), time.monotonic(), self.io.alive, out_dir=str(out))
             if missing:
                 raise SessionError(f"supervision: not running: {', '.join(missing)}")
             self.reset_world(cmd)

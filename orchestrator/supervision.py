@@ -22,8 +22,10 @@ HEARTBEAT_TIMEOUT_S = 60.0   # a hung process (its token stays); deaths are seen
 class Supervisor:
     alive: set[str] = field(default_factory=set)          # liveliness tokens present now
     beats: dict[str, float] = field(default_factory=dict)  # service -> wall time of its last heartbeat
-    write_errors: int = 0
+    write_errors: int = 0                 # the recorder's own count, as last reported
     write_error: str = ""
+    session_write_errors: int = 0         # failed writes into this session's recording
+    out_dir: str = ""
     watched: tuple[str, ...] = ()
     lost: dict[str, str] = field(default_factory=dict)     # service -> how it was lost (first time)
 
@@ -40,22 +42,33 @@ class Supervisor:
         self.beats[service] = now_s
 
     def recorder_status(self, stats: dict) -> None:
+        """A failed write counts against this session only when it names this session's folder: a status
+        that left the recorder before the session started (the last session's full disk, its failed
+        close) arrives late and must not abort the next one."""
         n = stats.get("write_errors", 0)
-        if isinstance(n, int) and n > self.write_errors:
+        if not isinstance(n, int):
+            return
+        if n < self.write_errors:        # a restarted recorder counts from zero
+            self.write_errors = 0
+        if n > self.write_errors:
             self.write_errors = n
-            self.write_error = str(stats.get("error", ""))[:300]
+            why = str(stats.get("error", ""))
+            if not self.out_dir or self.out_dir in why:
+                self.session_write_errors += 1
+                self.write_error = why[:300]
 
     # ------------------------------------------------------------ a session
-    def start(self, tracking: bool, now_s: float, alive=lambda service: False) -> list[str]:
+    def start(self, tracking: bool, now_s: float, alive=lambda service: False, out_dir: str = "") -> list[str]:
         """Begin watching; returns the services it needs that are not alive (the session cannot start).
-        `alive`: another view of presence (the node's heartbeat table)."""
+        `alive`: another view of presence (the node's heartbeat table); `out_dir`: the session's folder,
+        which the recorder's write errors name."""
         up = lambda s: s in self.alive or self._beating(s, now_s) or alive(s)
         want = list(ALWAYS) + [s for s in IF_PRESENT if up(s)]
         if tracking:
             want.append("tracker")
         self.watched = tuple(want)
         self.lost = {}
-        self.errors_at_start = self.write_errors
+        self.out_dir, self.session_write_errors, self.write_error = str(out_dir), 0, ""
         return [s for s in want if not up(s)]
 
     def track(self, tracking: bool, now_s: float) -> None:
@@ -76,6 +89,6 @@ class Supervisor:
             last = self.beats.get(s)
             if last is not None and not self._beating(s, now_s):
                 return f"{s}: no heartbeat for {now_s - last:.1f} s"
-        if "recorder" in self.watched and self.write_errors > getattr(self, "errors_at_start", 0):
+        if "recorder" in self.watched and self.session_write_errors:
             return f"recorder: cannot write the recording ({self.write_error})"
         return None

@@ -62,6 +62,9 @@ class DeviceNode:
         ns = node.key("lockstep/")
         node.watch_liveliness("lockstep/*", self._on_token)
         self._ns_len = len(ns)
+        # the session's channel dies with the orchestrator: withdraw the permit at once rather than let
+        # its 500 ms lease run on with nobody supervising (a burn could land in that window)
+        node.watch_liveliness("alive/orchestrator", self._on_orchestrator_token, history=False)
 
     # ------------------------------------------------------------ inputs
     def _on_token(self, sample: zenoh.Sample) -> None:
@@ -71,6 +74,15 @@ class DeviceNode:
             self.participants.add(name)
         else:
             self.participants.discard(name)
+
+    def _on_orchestrator_token(self, sample: zenoh.Sample) -> None:
+        if sample.kind != zenoh.SampleKind.DELETE:
+            return
+        withdraw = m.SessionPermit(stamp_ns=self.driver.stamp_ns, grant_id=-1, permitted=False, operator_enable=False,
+                                   reason="the orchestrator's liveliness was lost")
+        # through the loop's inbox like every command (this callback runs on zenoh's thread)
+        self.node.inbox.put((self.node.key("device/cmd/permit"), withdraw,
+                             lambda msg: self.cmds.permit(msg, self.driver.stamp_ns)))
 
     def on_goal(self, msg: m.Goal) -> None:
         self.cmds.goal(msg)
