@@ -96,8 +96,10 @@ def test_forged_arm_and_permit_alone_never_fire(rt):
     permit.put(m.SessionPermit(stamp_ns=stamp, grant_id=77, permitted=True, operator_enable=True,
                                reason="forged").encode())
     fire.put(m.LaserFire(stamp_ns=stamp, shot_id=10**9 + 10, target_id=0, beam_error_um=0.0).encode())
-    assert w.wait(lambda: len(w.events) - e0 >= 6, 10), w.events[e0:]
-    refused = w.events[e0:]
+    # the forged shots' own events (a late refusal of the last session's shots may still arrive)
+    forged = lambda: [e for e in list(w.events[e0:]) if e.shot_id >= 10**9]
+    assert w.wait(lambda: len(forged()) >= 6, 10), w.events[e0:]
+    refused = forged()
     assert all(not e.fired and e.refusals for e in refused), refused
     # the arm alone: the session's channel denies every shot
     arm_only = [e for e in refused if e.shot_id < 10**9 + 10]
