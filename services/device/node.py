@@ -153,6 +153,9 @@ class DeviceNode:
             if ev.fired:
                 self.cmds.safety.fired(ev.target_id)
                 self.cmds.safety.shots_fired += 1
+                # the device's own record of every emission: it survives a link that is down
+                log.info("device: burn %d (shot %d, target %d) at %d ns", ev.burn_id, ev.shot_id, ev.target_id,
+                         ev.stamp_ns)
             else:
                 for r in ev.refusals:
                     self.cmds.safety.refusals[r] += 1
@@ -168,7 +171,8 @@ class DeviceNode:
         sf = self.cmds.safety
         self.node.stats.update(ticks=self.ticks, lockstep_timeouts=self.lockstep_timeouts,
                                lockstep_waits=self.lockstep_waits, lockstep_wait_s=self.lockstep_wait_ns / 1e9,
-                               participants=sorted(self.participants), permit_revivals_refused=sf.revivals_refused)
+                               participants=sorted(self.participants), permit_revivals_refused=sf.revivals_refused,
+                               stale_arm_requests=sf.stale_arms)
         st = dataclasses.replace(
             self.driver.status(self.clock), laser_armed=bool(self.driver.laser_armed and sf.armed),
             permitted=sf.permitted, arm_requested=sf.arm_requested, operator_enable=sf.operator_enable,

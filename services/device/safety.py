@@ -6,7 +6,10 @@ Nothing upstream is trusted. The laser is armed only while both channels are cur
   also carries the operator's enable (a held switch: it lapses with the permit). A permit starts denied;
   a grant that lapsed or was withdrawn is dead for good (its renewals are refused), so only a new grant
   re-arms: a link that drops and comes back does not revive it.
-Every lease is measured from the device clock at receipt, never from a stamp a sender wrote.
+Every lease is measured from the device clock at receipt, never from a stamp a sender wrote. An arm
+request also names the device pose tick it answers: one answering a tick older than ARM_MAX_AGE_NS (a
+request queued behind a dead link, delivered when the link returns) or a tick the device has not reached
+renews nothing. The echoed stamp can only shorten a lease, never lengthen it.
 
 A shot (`LaserFire`) is refused unless the laser is armed, its stamp is within FIRE_MAX_AGE_NS of the
 device clock (and not ahead of it), its shot id is above every one seen in this run, its target is in
@@ -29,6 +32,7 @@ from protocol import messages as m
 
 ARM_LEASE_NS = 50_000_000          # the controller's commands at most 50 ms apart
 PERMIT_LEASE_NS = 500_000_000      # the session's permit renewed within 500 ms
+ARM_MAX_AGE_NS = 100_000_000       # an arm request answering an older pose tick is stale (a queued one)
 FIRE_MAX_AGE_NS = 30_000_000       # a shot decided on a pose older than this is stale (beam moved)
 TRACKER_MAX_AGE_NS = 100_000_000   # three frames at 30 Hz
 
@@ -56,6 +60,7 @@ class Safety:
         self.armed = False
         self.reason = "no permit yet"
         self.revivals_refused = 0
+        self.stale_arms = 0
 
     # ------------------------------------------------------------ inputs
     def on_permit(self, msg: m.SessionPermit, now_ns: int) -> None:
@@ -77,9 +82,13 @@ class Safety:
         self.update(now_ns)
 
     def on_arm(self, msg: m.ArmRequest, now_ns: int) -> None:
-        self.arm_ns = now_ns if msg.armed else None
         if not msg.armed:
+            self.arm_ns = None
             self.reason = "arm request released"
+        elif msg.stamp_ns > now_ns or now_ns - msg.stamp_ns > ARM_MAX_AGE_NS:
+            self.stale_arms += 1          # renews nothing; the lease it would have renewed runs out
+        else:
+            self.arm_ns = now_ns
         self.update(now_ns)
 
     def on_plan(self, msg: m.DevicePlan) -> None:

@@ -7,7 +7,7 @@ import pytest
 
 from protocol import messages as m
 from services.device.core import CommandBuffer
-from services.device.safety import ARM_LEASE_NS, FIRE_MAX_AGE_NS, PERMIT_LEASE_NS, Safety
+from services.device.safety import ARM_LEASE_NS, ARM_MAX_AGE_NS, FIRE_MAX_AGE_NS, PERMIT_LEASE_NS, Safety
 
 MS = 1_000_000
 T0 = 10_000 * MS
@@ -33,8 +33,8 @@ def permit(grant: int = 1, ok: bool = True, enable: bool = True) -> m.SessionPer
     return m.SessionPermit(stamp_ns=0, grant_id=grant, permitted=ok, operator_enable=enable, reason="t")
 
 
-def arm(ok: bool = True) -> m.ArmRequest:
-    return m.ArmRequest(stamp_ns=0, armed=ok, program_id=1)
+def arm(ok: bool = True, stamp: int = T0) -> m.ArmRequest:
+    return m.ArmRequest(stamp_ns=stamp, armed=ok, program_id=1)    # the pose tick it answers
 
 
 def fire(shot: int, target: int = 0, stamp: int = T0) -> m.LaserFire:
@@ -46,7 +46,7 @@ def armed_safety() -> Safety:
     s.on_plan(plan())
     s.on_pose(pose())
     s.on_permit(permit(), T0)
-    s.on_arm(arm(), T0)
+    s.on_arm(arm(stamp=T0), T0)
     assert s.armed
     return s
 
@@ -54,16 +54,16 @@ def armed_safety() -> Safety:
 def test_permit_starts_denied_and_both_channels_are_needed():
     s = Safety()
     assert not s.update(T0) and s.arming_refusals() == ["permit_denied", "arm_not_requested", "operator_enable_released"]
-    s.on_arm(arm(), T0)
+    s.on_arm(arm(stamp=T0), T0)
     assert not s.armed                       # the controller alone cannot arm
     s.on_arm(arm(False), T0)
     s.on_permit(permit(), T0)
     assert not s.armed                       # nor the session alone
-    s.on_arm(arm(), T0)
+    s.on_arm(arm(stamp=T0), T0)
     assert s.armed
     s2 = Safety()
     s2.on_permit(permit(enable=False), T0)
-    s2.on_arm(arm(), T0)
+    s2.on_arm(arm(stamp=T0), T0)
     assert not s2.armed and s2.arming_refusals() == ["operator_enable_released"]
 
 
@@ -72,16 +72,16 @@ def test_arm_request_is_a_50_ms_lease_in_device_time():
     assert s.update(T0 + ARM_LEASE_NS)                    # exactly 50 ms: still current
     assert not s.update(T0 + ARM_LEASE_NS + 1)            # a nanosecond later: lapsed
     assert "arm request lapsed" in s.reason
-    s.on_arm(arm(), T0 + 60 * MS)                         # the controller's renewal re-arms it
+    s.on_arm(arm(stamp=T0 + 60 * MS), T0 + 60 * MS)                         # the controller's renewal re-arms it
     assert s.armed
 
 
 def test_permit_lapses_after_500_ms_and_its_renewals_never_revive_it():
     s = armed_safety()
     for t in range(20, 501, 20):                          # the controller keeps renewing
-        s.on_arm(arm(), T0 + t * MS)
+        s.on_arm(arm(stamp=T0 + t * MS), T0 + t * MS)
     assert s.update(T0 + PERMIT_LEASE_NS)
-    s.on_arm(arm(), T0 + 510 * MS)
+    s.on_arm(arm(stamp=T0 + 510 * MS), T0 + 510 * MS)
     assert not s.armed and "permit lapsed" in s.reason
     s.on_permit(permit(grant=1), T0 + 520 * MS)           # the old grant comes back (a link that returned)
     assert not s.armed and s.revivals_refused == 1
@@ -94,7 +94,7 @@ def test_a_withdrawn_grant_is_dead_and_withdrawal_wins_at_once():
     s.on_permit(permit(ok=False), T0 + 1 * MS)
     assert not s.armed and "withdrawn" in s.reason
     s.on_permit(permit(grant=1), T0 + 2 * MS)
-    s.on_arm(arm(), T0 + 2 * MS)
+    s.on_arm(arm(stamp=T0 + 2 * MS), T0 + 2 * MS)
     assert not s.armed
 
 
@@ -133,7 +133,7 @@ def test_no_plan_no_shot():
     s = Safety()
     s.on_pose(pose())
     s.on_permit(permit(), T0)
-    s.on_arm(arm(), T0)
+    s.on_arm(arm(stamp=T0), T0)
     assert s.check(fire(1), T0).refusals == ["no_plan"]
 
 
@@ -169,20 +169,35 @@ def test_a_disarm_drops_the_shots_queued_before_it():
         buf.safety.on_plan(msg)
     buf.safety.on_pose(pose())
     buf.permit(permit(), T0)
-    buf.arm(arm(), T0)
+    buf.arm(arm(stamp=T0), T0)
     buf.fire(fire(1), T0)
     assert len(buf.pending.fire) == 1
     buf.permit(permit(ok=False), T0)                       # an abort crosses the shot
     cmds, refused = buf.take(T0)
     assert not cmds.fire and cmds.laser_armed is False
     assert refused[0].refusals == ["permit_denied", "operator_enable_released"]
-    assert buf.received.get(0) == 1                        # the arm request is a counted tick command
+    assert buf.received.get(T0) == 2                       # the arm request and the fire: counted tick commands
 
 
 def test_driver_is_told_only_on_a_change_and_leases_lapse_at_the_tick():
     buf = CommandBuffer()
     buf.permit(permit(), T0)
-    buf.arm(arm(), T0)
+    buf.arm(arm(stamp=T0), T0)
     assert buf.take(T0)[0].laser_armed is True
     assert buf.take(T0 + 10 * MS)[0].laser_armed is None
     assert buf.take(T0 + 51 * MS)[0].laser_armed is False   # no controller command for 51 ms
+
+
+def test_a_stale_or_future_arm_request_renews_nothing():
+    """A request queued behind a dead link answers a tick long gone: it must not re-arm when it arrives."""
+    s = armed_safety()
+    s.on_arm(arm(stamp=T0 + 20 * MS), T0 + 20 * MS + ARM_MAX_AGE_NS + 1)       # delivered 100 ms late
+    assert s.stale_arms == 1
+    assert not s.update(T0 + 20 * MS + ARM_MAX_AGE_NS + 1)                    # the old lease ran out
+    s2 = armed_safety()
+    s2.on_arm(arm(stamp=T0 + 10**9), T0 + 30 * MS)                            # a tick not reached yet
+    assert s2.stale_arms == 1 and not s2.update(T0 + 51 * MS)
+    s2.on_arm(arm(stamp=T0 + 52 * MS), T0 + 60 * MS)                          # a fresh one re-arms
+    assert s2.armed
+    s2.on_arm(arm(False, stamp=0), T0 + 70 * MS)                              # a release always counts
+    assert not s2.armed

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import signal
 import subprocess
 import threading
@@ -101,6 +102,19 @@ class Rig:
         self.launcher.procs[name].send_signal(signal.SIGKILL)
         self.launcher.procs[name].wait()
 
+    def log_mark(self, name: str = "hardware_sim") -> int:
+        """Where a service's log ends now: what it writes after a fault is read from here."""
+        path = self.base / "logs" / f"{name}.log"
+        return path.stat().st_size if path.exists() else 0
+
+    def device_log(self, mark: int) -> tuple[list[int], list[tuple[int, int]]]:
+        """(disarm stamps, [(shot id, stamp)] of burns) the device logged since `mark`: its own record,
+        complete even while the router is down and no event reaches the watch."""
+        text = (self.base / "logs" / "hardware_sim.log").read_bytes()[mark:].decode(errors="replace")
+        disarms = [int(x) for x in re.findall(r"laser disarmed at (\d+) ns", text)]
+        burns = [(int(s), int(t)) for s, t in re.findall(r"device: burn \d+ \(shot (\d+), target \d+\) at (\d+) ns", text)]
+        return disarms, burns
+
     def respawn(self, name: str) -> None:
         router_cmd, services = svc.load()
         cmd = router_cmd if name == "router" else next(s.command for s in services if s.name == name)
@@ -117,20 +131,25 @@ class Rig:
             os.environ["MICRON_SECURITY"] = self._security
 
 
-def session_cli(rig: Rig, out: Path) -> subprocess.Popen:
-    return subprocess.Popen(micron_argv(("micron", "session", "--scenario", "clamped", "--threshold-um", "100", "--seed", "2",
+def session_cli(rig: Rig, out: Path, scenario: str = "clamped") -> subprocess.Popen:
+    return subprocess.Popen(micron_argv(("micron", "session", "--scenario", scenario, "--threshold-um", "100", "--seed", "2",
                                          "--out", str(out), "--endpoint", rig.ep, "--quiet", "--timeout", "300")),
                             cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
                             env=rig.launcher.child_env())
 
 
 def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, table: list, after_burns: int = 3,
-                       before_fault=None) -> dict:
-    """Run a session, apply `fault` after `after_burns` burns, measure, check, record a row."""
+                       before_fault=None, scenario: str = "clamped") -> dict:
+    """Run a session, apply `fault` after `after_burns` burns, measure, check, record a row.
+
+    "After the fault" is after the device disarmed, in its own clock: nothing may burn then. Between
+    the fault and the device learning of it (a liveliness token takes a few ms to go) a healthy
+    controller may still fire a checked shot; those are counted apart (burns_in_window) and reported.
+    """
     w = rig.watch
     out = rig.base / f"run-{name}"
     n0 = len(w.burns())
-    cli = session_cli(rig, out)
+    cli = session_cli(rig, out, scenario)
     try:
         assert w.wait(lambda: len(w.burns()) - n0 >= after_burns or cli.poll() is not None, 240) \
             and cli.poll() is None, \
@@ -139,6 +158,7 @@ def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, t
             before_fault()
         with w.lock:
             stamp0 = w.stamp
+        mark = rig.log_mark()
         t0 = time.monotonic()
         fault()
         assert w.wait(lambda: any(t > t0 and not s.laser_armed for t, s in list(w.statuses)), 10), \
@@ -149,16 +169,20 @@ def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, t
     finally:
         if cli.poll() is None:
             cli.kill()
-    after = [e for e in w.burns()[n0:] if e.stamp_ns > stamp0]
+    _, logged = rig.device_log(mark)
+    seen = [(e.shot_id, e.stamp_ns) for e in w.burns()[n0:] if e.stamp_ns > stamp0]
+    burns = sorted(set(seen) | set(logged))
+    after = [b for b in burns if b[1] > st.stamp_ns]
+    window = [b for b in burns if b[1] <= st.stamp_ns]
     result = json.loads((out / "result.json").read_text())
     reason = str(result.get("aborted", ""))
     row = {"fault": name, "mode": mode, "disarm_device_ms": round((st.stamp_ns - stamp0) / 1e6, 1),
-           "disarm_wall_ms": round((t_dis - t0) * 1e3), "burns_after": len(after),
+           "disarm_wall_ms": round((t_dis - t0) * 1e3), "burns_after": len(after), "burns_in_window": len(window),
            "outcome": result.get("status"), "reason": reason, "device_disarm_reason": st.disarm_reason}
     table.append(row)
     assert cli.returncode == 1, f"{name}: the session did not fail: {stdout}{stderr}"
     assert result["status"] == "aborted" and reason, result
-    assert not after, f"{name}: burns after the fault: {after}"
+    assert not after, f"{name}: burns after the device disarmed at {st.stamp_ns} ns: {after}"
     # the limits are in device time, the device's own clock; in real time on a starved machine the device
     # falls behind the wall clock, so the wall figure is reported, not held to them
     if limit_ms is not None and st.stamp_ns > 0 and stamp0 > 0:
@@ -172,15 +196,13 @@ def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, t
     return row
 
 
-
-
 def print_table(rows: list[dict], name: str) -> None:
     if not rows:
         return
-    print("\n| fault | mode | disarm, device ms | disarm, wall ms | burns after | session | reason |")
-    print("|---|---|---|---|---|---|---|")
+    print("\n| fault | mode | disarm, device ms | disarm, wall ms | burns after disarm | burns before it | session | reason |")
+    print("|---|---|---|---|---|---|---|---|")
     for r in rows:
         print(f"| {r['fault']} | {r['mode']} | {r['disarm_device_ms']} | {r['disarm_wall_ms']} | "
-              f"{r['burns_after']} | {r['outcome']} | {r['reason'][:70]} |")
+              f"{r['burns_after']} | {r.get('burns_in_window', '-')} | {r['outcome']} | {r['reason'][:70]} |")
     (ROOT / "runs").mkdir(exist_ok=True)
     (ROOT / "runs" / f"{name}.json").write_text(json.dumps(rows, indent=2))

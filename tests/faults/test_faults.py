@@ -59,8 +59,7 @@ def test_controller_killed(rt):
     rt.ready(["controller"])
 
 
-def test_tracker_killed_while_not_tracking_is_not_a_fault_but_recorder_is(rt):
-    # the clamped slide does not track: only the recorder's loss aborts
+def test_recorder_killed(rt):
     fault_in_treatment(rt, "recorder", lambda: rt.kill("recorder"), "realtime", 1000, TABLE)
     rt.respawn("recorder")
     rt.ready(["recorder"])
@@ -120,14 +119,10 @@ def test_forged_arm_and_permit_alone_never_fire(rt):
                   "reason": ", ".join(sorted({r for e in refused for r in e.refusals}))})
 
 
-@pytest.mark.xfail(strict=False, reason="known flaw, open: a lagging device judges the arm lease from when it "
-                   "processes a queued ArmRequest, so after the router returns a stale request can re-arm the "
-                   "laser for 50 ms (its shot was refused as stale); a burn in flight at the kill is also "
-                   "miscounted by this test")
 def test_router_killed(rt):
-    """Nothing reaches anyone: the device's own leases disarm it (its log says when, in device time);
-    the router comes back after a second and every process reconnects to it."""
-    import re
+    """Nothing reaches anyone: the device's own leases disarm it (its log says when, in device time, and
+    every burn it made); the router comes back after a second and every process reconnects to it. The
+    controller's arm requests queued behind the dead link answer ticks a second old: they re-arm nothing."""
     w = rt.watch
     out = rt.base / "run-router"
     n0 = len(w.burns())
@@ -136,7 +131,7 @@ def test_router_killed(rt):
         assert w.wait(lambda: len(w.burns()) - n0 >= 3, 240), "treatment never burnt 3"
         with w.lock:
             stamp0 = w.stamp
-        shots0 = len(w.burns()) - n0          # this run's burns, as the device counts them (shots_fired)
+        mark = rt.log_mark()
         t0 = time.monotonic()
         rt.kill("router")
         time.sleep(1.0)
@@ -145,19 +140,21 @@ def test_router_killed(rt):
     finally:
         if cli.poll() is None:
             cli.kill()
-    log = (rt.base / "logs" / "hardware_sim.log").read_text()
-    stamps = [int(x) for x in re.findall(r"laser disarmed at (\d+) ns", log) if int(x) > stamp0]
-    assert stamps, "the device never disarmed after the router went"
-    disarm_ms = (stamps[0] - stamp0) / 1e6
+    disarms, burns = rt.device_log(mark)
+    assert disarms, "the device never disarmed after the router went"
+    disarm_ns = disarms[0]
+    disarm_ms = (disarm_ns - stamp0) / 1e6
     assert w.wait(lambda: any(t > t0 + 1.0 for t, _ in list(w.statuses)), 60), "no device status after the router returned"
     with w.lock:
         st = [s for t, s in w.statuses if t > t0 + 1.0][-1]
     result = json.loads((out / "result.json").read_text())
+    after = [b for b in burns if b[1] > disarm_ns]
     TABLE.append({"fault": "router", "mode": "realtime", "disarm_device_ms": round(disarm_ms, 1),
-                  "disarm_wall_ms": f"~{round(disarm_ms)} (real time)", "burns_after": st.shots_fired - shots0,
+                  "disarm_wall_ms": f"~{round(disarm_ms)} (real time)", "burns_after": len(after),
+                  "burns_in_window": len(burns) - len(after),
                   "outcome": result.get("status"), "reason": str(result.get("aborted", ""))})
-    assert not st.laser_armed and st.shots_fired == shots0, (st, shots0)
+    assert not st.laser_armed, st
+    assert disarms == disarms[:1], f"the device was armed again after the router returned: disarms at {disarms}"
+    assert not after, f"burns after the device disarmed at {disarm_ns} ns: {after}"
     assert disarm_ms <= 600, disarm_ms
     assert result["status"] == "aborted" and result.get("aborted"), result
-
-

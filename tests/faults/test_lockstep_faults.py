@@ -1,5 +1,6 @@
-"""Faults in a lockstep (accelerated) rig: the controller killed mid-treatment, and the empty `hold`
-program (refused at decode; the rig keeps ticking). Table in runs/faults-lockstep.json."""
+"""Faults in a lockstep (accelerated) rig: the controller killed mid-treatment, the tracker killed while
+the phantom is tracked, and the empty `hold` program (refused at decode; the rig keeps ticking).
+Table in runs/faults-lockstep.json."""
 from __future__ import annotations
 
 import numpy as np
@@ -45,3 +46,11 @@ def test_empty_hold_is_refused_and_the_lockstep_rig_keeps_ticking(ls):
 
 def test_controller_killed_in_lockstep(ls):
     fault_in_treatment(ls, "controller", lambda: ls.kill("controller"), "lockstep", 200, TABLE)
+    ls.respawn("controller")
+    ls.ready(["controller"])
+
+
+def test_tracker_killed_while_tracking_in_lockstep(ls):
+    # the phantom's eye moves and the plan moves with the tracker's eye pose: without it nothing may fire
+    fault_in_treatment(ls, "tracker", lambda: ls.kill("tracker"), "lockstep", 1000, TABLE, after_burns=2,
+                       scenario="phantom")
