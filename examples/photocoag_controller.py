@@ -28,7 +28,8 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import gymnasium as gym  # noqa: E402
 
 import hardware_sim.envs  # noqa: E402,F401  (registers micron/Photocoag-v0)
-from services.controller.core import Controller, Treat  # noqa: E402
+from services.controller.core import Controller  # noqa: E402
+from services.controller.programs import Treat  # noqa: E402
 from services.vision.pipeline import FramePipeline  # noqa: E402
 
 CONTROLLER_YAML = Path(__file__).resolve().parents[1] / "configs" / "controller.yaml"

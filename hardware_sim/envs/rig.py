@@ -146,7 +146,7 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
     """Calibrate, reconstruct and plan on a fresh World(scenario, seed); the world is left where the
     session's treatment would start."""
     from orchestrator import motion, patterns  # the session's programs and plan, pure modules
-    from services.controller.core import DEFAULT_CONFIG
+    from services.controller.config import DEFAULT_CONFIG
 
     cpu0 = time.process_time()
     cfg = session_config(calibration)

@@ -22,8 +22,8 @@ import time
 import cv2
 import numpy as np
 
-from services.vision import detect
-from services.vision.detect import StereoDetector
+from services.vision.stereo import StereoDetector
+from services.vision.tip import end_aspect_for_axis, tip_px_with_aspect
 from services.geometry.camera import camera_centre_mm, project
 from services.vision.pipeline import FramePipeline
 
@@ -59,8 +59,8 @@ def _errors_px(out, truth, M_l, M_r) -> tuple[list[float], list[float]]:
         if beam is not None and hit_mm is not None:
             beam_err.append(float(np.hypot(*(np.asarray(beam) - project(M, hit_mm[None])[0]))))
         if tip is not None and tip.valid:
-            aspect = detect.end_aspect_for_axis(axis, camera_centre_mm(M), tip_mm)
-            tip_err.append(float(np.hypot(*(detect.tip_px_with_aspect(tip, aspect) - project(M, tip_mm[None])[0]))))
+            aspect = end_aspect_for_axis(axis, camera_centre_mm(M), tip_mm)
+            tip_err.append(float(np.hypot(*(tip_px_with_aspect(tip, aspect) - project(M, tip_mm[None])[0]))))
     return beam_err, tip_err
 
 

@@ -10,6 +10,7 @@ from pathlib import Path
 def cmd_reprocess(args: argparse.Namespace) -> int:
     """Re-run vision (and the tracker) on a recording's frames and compare with the recorded outputs."""
     from orchestrator.bench import reprocess as rp
+    from orchestrator.bench.reprocess_report import format_report
 
     if args.max_frames is not None and args.max_frames < 1:
         print(f"reprocess: --max-frames must be >= 1, got {args.max_frames}", file=sys.stderr)
@@ -23,7 +24,7 @@ def cmd_reprocess(args: argparse.Namespace) -> int:
     except rp.BadRecording as exc:
         print(f"reprocess: {exc}", file=sys.stderr)
         return 2
-    print(rp.format_report(report), flush=True)
+    print(format_report(report), flush=True)
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)

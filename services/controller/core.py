@@ -23,16 +23,15 @@ device's laser event (and its pulse) and the next unburnt target is taken.
 from __future__ import annotations
 
 import bisect
-import dataclasses
 from collections import deque
-from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.rig import NOMINAL_TIP_OFFSET_MM
-
 from . import interlock as il
+from .config import DEFAULT_CONFIG
 from .kalman import BeamEstimator
+from .outputs import BurnRecord, ControllerState, FireRequest, GoalCommand, TickOutput
+from .programs import Hold, Trajectory, Treat
 from .servo import (
     NoIntersection,
     Plane,
@@ -46,139 +45,7 @@ from .servo import (
 )
 from .trigger import AUTOMATED, FIRING, MANUAL, FrameCheck, Trigger
 
-# Every key the controller reads, with its default. Values marked "assumption" have no published source.
-DEFAULT_CONFIG: dict = {
-    "kp": 0.2,  # eq. 13 gain per pose tick (1 kHz) on the in-plane beam error
-    "kd": 0.0,  # eq. 13 gain on the per-tick change of that error
-    "kz": 0.3,  # eq. 15 gain; 1.0 is the paper's, the incremental law rings above ~0.6 with a 100 Hz plant
-    "pd_base": "goal",  # "goal" (incremental, default) or "tip" (paper-literal eq. 13)
-    "d_lim_mm": 3.0,  # tip-to-surface distance held during treatment (assumption)
-    "depth_tolerance_mm": 0.3,  # |d_tip - d_lim| allowed at firing (assumption)
-    "threshold_um": 100.0,  # firing threshold when a Treat program gives none (paper: 20, 50, 100)
-    "manual_rate_hz": 1.0,  # manual repetition rate when a Treat program gives none (paper: 0.5, 1.0)
-    "vision_stale_after_s": 0.0668,  # two frame periods of 33.4 ms (interlock: vision_stale)
-    "beam_visible_max_age_s": 0.1,  # servo on the beam only if a valid frame is this recent, else eq. 12
-    "ask_period_s": 0.0334,  # a refused interlock ask is repeated (and counted) at most once a frame
-    "laser_event_timeout_s": 0.5,  # no laser event this long after a fire: fault, program aborted
-    "tracker_stale_after_s": 0.1,  # a tracker silent this long counts as unhealthy (3 frames)
-    "max_goal_lead_mm": 1.0,  # anti-windup: the goal never runs further than this ahead of the tip
-    "hold_reached_mm": 0.05,  # a Hold program is done once the tip is this close to its goal
-    "kalman_q_mm2_per_s": 1e-4,  # bias random walk, (10 µm)²/s
-    "kalman_r_mm2": 1e-4,  # vision beam noise, (10 µm)² per axis
-    "kalman_p0_mm2": 1.0,  # initial bias variance, (1 mm)²: any calibration error is learnt from frames
-    "kalman_velocity": False,  # add a bias velocity to the filter state
-    "kalman_gate_chi2": 16.0,  # innovation gate (None: off)
-    "kalman_gate_resets_after": 3,  # this many gated frames in a row re-initialise the bias
-    "pose_history_s": 0.5,  # geometric predictions kept for late vision results
-    "offset_mm": NOMINAL_TIP_OFFSET_MM,  # until set_calibration
-}
-
 TREAT_PHASE = il.TREAT_PHASE
-
-
-# --- programs -----------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class Hold:
-    """Hold the tip at tip_mm with the probe through rcm_mm (no servo, no firing)."""
-
-    tip_mm: tuple
-    rcm_mm: tuple
-
-
-@dataclass(frozen=True)
-class Trajectory:
-    """Tip and RCM interpolated linearly in time from the program start: [(t_s, tip_mm, rcm_mm), ...]
-    with t_s increasing. Before the first waypoint the first is held, after the last the last (done)."""
-
-    waypoints: tuple
-
-
-@dataclass(frozen=True)
-class Treat:
-    """Burn targets_mm (N, 3) (ASAP mm at plan time, on the plane) one after the other.
-
-    threshold_um, d_lim_mm and rate_hz default to the config's; rcm_mm is required. avoidance_zones are
-    disks on the surface [(centre_mm, radius_mm)]; with tracking, targets, zones and plane move with the
-    eye's published transform."""
-
-    targets_mm: object
-    target_ids: tuple
-    threshold_um: float | None = None
-    d_lim_mm: float | None = None
-    rcm_mm: tuple | None = None
-    mode: str = AUTOMATED
-    rate_hz: float | None = None
-    avoidance_zones: tuple = ()
-    tracking: bool = False
-
-
-# --- outputs ------------------------------------------------------------------------------------
-@dataclass(frozen=True)
-class GoalCommand:
-    stamp_ns: int
-    tip_mm: np.ndarray
-    rcm_mm: np.ndarray
-    offset_mm: np.ndarray  # the calibrated offset the device should use to place the tip
-    mode: str  # "hold", "trajectory", "eq12", "servo", "firing" (held still while the pulse runs), "paused", "done"
-
-
-@dataclass(frozen=True)
-class FireRequest:
-    stamp_ns: int
-    shot_id: int
-    target_id: int
-    target_index: int
-    target_mm: np.ndarray
-    conditions: dict  # interlock.conditions_to_dict: the controller's record of why it fired (not sent)
-
-
-@dataclass(frozen=True)
-class TickOutput:
-    goal: GoalCommand | None
-    fire: FireRequest | None = None
-
-
-@dataclass(frozen=True)
-class BurnRecord:
-    shot_id: int
-    target_id: int
-    target_index: int
-    burn_id: object
-    fire_stamp_ns: int
-    event_stamp_ns: int
-    filtered_error_um: float | None  # controller's estimate when it fired
-    measured_error_um: float | None  # latest frame's measured error when it fired
-
-
-@dataclass(frozen=True)
-class ControllerState:
-    stamp_ns: int | None
-    program: str  # "none", "hold", "trajectory", "treat"
-    program_done: bool
-    progress: float
-    fault: str | None
-    goal_mode: str | None
-    target_index: int | None
-    target_id: int | None
-    beam_error_um: float | None  # filtered (estimate vs current target), in-plane
-    measured_error_um: float | None  # latest valid frame vs current target, in-plane
-    d_tip_mm: float | None
-    armed: bool
-    trigger_state: str | None
-    beam_visible: bool
-    bias_um: float | None  # |vision - geometry| bias learnt by the filter
-    bias_sigma_um: float | None  # its standard deviation
-    refusal_counts: dict
-    disarm_count: int
-    burns_done: int
-    burns_planned: int
-    tip_discrepancy_um: float | None  # vision tip vs ASAP tip at the same frame (diagnostic)
-    unexpected_laser_events: int
-    device_refusal_counts: dict  # reasons the device gave for refusing our fire commands
-
-    def to_dict(self) -> dict:
-        """Plain types for publishing."""
-        return dataclasses.asdict(self)
 
 
 def _vec3(name: str, v) -> np.ndarray:

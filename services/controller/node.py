@@ -24,7 +24,8 @@ import zenoh
 from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
-from services.controller import core as C
+from services.controller.core import Controller
+from services.controller.programs import Hold, Trajectory, Treat
 from services.node import Node, serve
 
 log = logging.getLogger("micron.controller")
@@ -41,11 +42,11 @@ def to_program(msg: m.ControllerProgram):
         if len(msg.waypoints) != 1:    # the decoder refuses it; a program built in-process may not be checked
             raise ValueError(f"a hold program holds one waypoint, got {len(msg.waypoints)}")
         w = msg.waypoints[0]
-        return C.Hold(w.tip_mm, w.rcm_mm)
+        return Hold(w.tip_mm, w.rcm_mm)
     if msg.kind == "trajectory":
-        return C.Trajectory(tuple((w.t_s, w.tip_mm, w.rcm_mm) for w in msg.waypoints))
+        return Trajectory(tuple((w.t_s, w.tip_mm, w.rcm_mm) for w in msg.waypoints))
     if msg.kind == "treat":
-        return C.Treat(targets_mm=msg.targets_mm, target_ids=tuple(int(i) for i in msg.target_ids),
+        return Treat(targets_mm=msg.targets_mm, target_ids=tuple(int(i) for i in msg.target_ids),
                        threshold_um=msg.threshold_um, d_lim_mm=msg.d_lim_mm, rcm_mm=msg.rcm_mm, mode=msg.mode,
                        rate_hz=msg.rate_hz, avoidance_zones=tuple((z.center_mm, z.radius_mm) for z in msg.zones),
                        tracking=msg.tracking)
@@ -84,7 +85,7 @@ class ControllerNode:
     def _reset_world(self) -> None:
         """A new device clock (a simulator reset): nothing of the old run carries over."""
         phase = getattr(self, "core", None) and self.core.phase
-        self.core = C.Controller(self.core_config)
+        self.core = Controller(self.core_config)
         if phase:
             self.core.set_phase(phase)
         self.calibrations: dict[int, m.Calibration] = getattr(self, "calibrations", {})

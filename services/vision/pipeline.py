@@ -12,7 +12,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
-from services.vision import detect
+from services.vision import beam as beam_finder
+from services.vision import tip as tip_finder
+from services.vision.coarse import CoarseFrame
 from services.vision.calibrate import L0_NOMINAL_MM, CalibrationResult, calibrate, tip_positions_mm
 from services.geometry.camera import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
 from services.geometry.plane import fit_plane, plane_homography
@@ -108,7 +110,7 @@ class FramePipeline:
         self.tip_offset_mm: np.ndarray | None = None
         # the last valid detections, as search hints for the next frame: the beam's pixel (a region
         # of interest), the tip's whole TipDetection (refined straight from its axis and end)
-        self.hints: dict[tuple[str, str], np.ndarray | detect.TipDetection | None] = {}
+        self.hints: dict[tuple[str, str], np.ndarray | tip_finder.TipDetection | None] = {}
 
     @property
     def calibrated(self) -> bool:
@@ -123,9 +125,9 @@ class FramePipeline:
         self.hints.clear()
 
     def _detect(self, image: np.ndarray, side: str):
-        frame = detect.CoarseFrame(image)  # shared by both detectors
-        beam = detect.detect_beam(image, self.hints.get((side, "beam")), frame=frame)
-        tip = detect.detect_tip(image, self.hints.get((side, "tip")), frame=frame)
+        frame = CoarseFrame(image)  # shared by both detectors
+        beam = beam_finder.detect_beam(image, self.hints.get((side, "beam")), frame=frame)
+        tip = tip_finder.detect_tip(image, self.hints.get((side, "tip")), frame=frame)
         self.hints[(side, "beam")] = _px(beam)
         # the whole detection: the tip is refined straight from its last axis and end (the coarse
         # search runs only when that fails)
@@ -183,9 +185,9 @@ class VisionHistory:
         R = np.array([pose[1] for _, pose in rows])
         # The tip detector's end-cap model depends on how the probe faces the camera; the ASAP
         # rotation of each frame says (a fixed guess biases the recovered offset by ~130 um).
-        aspects = [detect.end_aspect_for_axis(Ri @ np.array([0.0, 0.0, 1.0])) for Ri in R]
-        tl = np.array([detect.tip_px_with_aspect(r.tip_left, a) for (r, _), a in zip(rows, aspects)])
-        tr = np.array([detect.tip_px_with_aspect(r.tip_right, a) for (r, _), a in zip(rows, aspects)])
+        aspects = [tip_finder.end_aspect_for_axis(Ri @ np.array([0.0, 0.0, 1.0])) for Ri in R]
+        tl = np.array([tip_finder.tip_px_with_aspect(r.tip_left, a) for (r, _), a in zip(rows, aspects)])
+        tr = np.array([tip_finder.tip_px_with_aspect(r.tip_right, a) for (r, _), a in zip(rows, aspects)])
         res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM)
         # Second pass: each camera sees the probe from its own side (+-3.3 deg here), which moves the
         # end-cap correction by ~0.25 px in opposite directions; straight down, that difference became
@@ -195,7 +197,7 @@ class VisionHistory:
         sides = []
         for M, name in ((res.M_left, "tip_left"), (res.M_right, "tip_right")):
             centre = camera_centre_mm(M)
-            sides.append(np.array([detect.tip_px_with_aspect(getattr(r, name), detect.end_aspect_for_axis(a, centre, t))
+            sides.append(np.array([tip_finder.tip_px_with_aspect(getattr(r, name), tip_finder.end_aspect_for_axis(a, centre, t))
                                    for (r, _), a, t in zip(rows, axis, tips)]))
         tl, tr = sides
         res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM)

@@ -3,7 +3,9 @@ import numpy as np
 import pytest
 
 from services.controller import interlock as il
-from services.controller.core import DEFAULT_CONFIG, Controller, Hold, Trajectory, Treat
+from services.controller.config import DEFAULT_CONFIG
+from services.controller.core import Controller
+from services.controller.programs import Hold, Trajectory, Treat
 from services.controller.servo import Plane, goal_from_target
 from toy_loop import R0, ToyConfig, make_treat_loop, pose_from_goal, ring_pattern
 

@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from services.controller.core import Controller, Treat
+from services.controller.core import Controller
+from services.controller.programs import Treat
 from services.controller.servo import Plane
 from toy_loop import ring_pattern
 

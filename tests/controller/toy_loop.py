@@ -14,7 +14,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from services.controller.core import Controller, Treat
+from services.controller.core import Controller
+from services.controller.programs import Treat
 from services.controller.servo import Plane, beam_from_pose, unit
 
 # Platform frame +z points from the platform down to the tip (conventions.md): Rx(pi) at neutral.

@@ -2,8 +2,9 @@
 import numpy as np
 import pytest
 
-from services.vision.detect import (BEAM_REASONS, BeamParams, StereoDetector, TipDetection, TipParams,
-                                    detect_beam, detect_tip, end_aspect_for_axis, tip_px_with_aspect)
+from services.vision.beam import BEAM_REASONS, BeamParams, detect_beam
+from services.vision.stereo import StereoDetector
+from services.vision.tip import TipDetection, TipParams, detect_tip, end_aspect_for_axis, tip_px_with_aspect
 from services.geometry.camera import project, triangulate
 from orchestrator.bench.synthetic import render_scene, stereo_rig
 
@@ -205,7 +206,7 @@ def test_coarse_frame_parts_match_the_whole_view():
     """A window of the coarse view resized alone equals that window of the whole view, so a
     tracked frame that never makes the whole view sees the same pixels."""
     import cv2
-    from services.vision.detect import CoarseFrame
+    from services.vision.coarse import CoarseFrame
     img = render_scene(23, "retina", beam_px=(300.2, 250.7), tip_px=(420.0, 330.0), tool_toward=(1, 0.3))
     whole = cv2.resize(img, (200, 150), interpolation=cv2.INTER_LINEAR)
     for box in ((0, 150, 0, 200), (10, 40, 57, 91), (140, 150, 190, 200)):

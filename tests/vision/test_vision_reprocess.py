@@ -22,7 +22,7 @@ import orchestrator.cli.app as cli  # noqa: E402
 from protocol import messages as m  # noqa: E402
 from services.recorder import reading  # noqa: E402
 from services.recorder.mcap_writer import SessionRecorder  # noqa: E402
-from services.vision import detect  # noqa: E402
+from services.vision import beam as beam_finder  # noqa: E402
 from orchestrator.bench import reprocess as rp  # noqa: E402
 
 NS = "micron/rig0"
@@ -236,13 +236,13 @@ def test_a_real_time_recording_with_a_reset_is_reproduced(samples, tmp_path):
 
 
 def test_a_changed_beam_detector_is_reported(recording, monkeypatch, capsys):
-    real = detect.detect_beam
+    real = beam_finder.detect_beam
 
     def shifted(*a, **kw):   # the algorithm change: every beam one pixel to the right
         b = real(*a, **kw)
         return dataclasses.replace(b, u_px=b.u_px + 1.0) if b.valid else b
 
-    monkeypatch.setattr(detect, "detect_beam", shifted)
+    monkeypatch.setattr(beam_finder, "detect_beam", shifted)
     r = rp.reprocess(recording, tracker=False)
     v = r.vision
     assert not r.passed and v.beyond_tolerance == v.beam_left_px.n >= 8

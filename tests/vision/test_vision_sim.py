@@ -7,8 +7,9 @@ pytest.importorskip("hardware_sim.world")
 from hardware_sim.world import World  # noqa: E402
 
 from services.vision.calibrate import calibrate  # noqa: E402
-from services.vision.detect import (StereoDetector, TipParams, detect_beam, detect_tip,  # noqa: E402
-                                    end_aspect_for_axis, tip_px_with_aspect)
+from services.vision.beam import detect_beam  # noqa: E402
+from services.vision.stereo import StereoDetector  # noqa: E402
+from services.vision.tip import TipParams, detect_tip, end_aspect_for_axis, tip_px_with_aspect  # noqa: E402
 from services.geometry.camera import project  # noqa: E402
 from orchestrator.bench.simdata import scan  # noqa: E402
 

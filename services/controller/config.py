@@ -1,0 +1,31 @@
+"""The controller's configuration: every key it reads, with its default and why."""
+from __future__ import annotations
+
+from protocol.rig import NOMINAL_TIP_OFFSET_MM
+
+# Every key the controller reads, with its default. Values marked "assumption" have no published source.
+DEFAULT_CONFIG: dict = {
+    "kp": 0.2,  # eq. 13 gain per pose tick (1 kHz) on the in-plane beam error
+    "kd": 0.0,  # eq. 13 gain on the per-tick change of that error
+    "kz": 0.3,  # eq. 15 gain; 1.0 is the paper's, the incremental law rings above ~0.6 with a 100 Hz plant
+    "pd_base": "goal",  # "goal" (incremental, default) or "tip" (paper-literal eq. 13)
+    "d_lim_mm": 3.0,  # tip-to-surface distance held during treatment (assumption)
+    "depth_tolerance_mm": 0.3,  # |d_tip - d_lim| allowed at firing (assumption)
+    "threshold_um": 100.0,  # firing threshold when a Treat program gives none (paper: 20, 50, 100)
+    "manual_rate_hz": 1.0,  # manual repetition rate when a Treat program gives none (paper: 0.5, 1.0)
+    "vision_stale_after_s": 0.0668,  # two frame periods of 33.4 ms (interlock: vision_stale)
+    "beam_visible_max_age_s": 0.1,  # servo on the beam only if a valid frame is this recent, else eq. 12
+    "ask_period_s": 0.0334,  # a refused interlock ask is repeated (and counted) at most once a frame
+    "laser_event_timeout_s": 0.5,  # no laser event this long after a fire: fault, program aborted
+    "tracker_stale_after_s": 0.1,  # a tracker silent this long counts as unhealthy (3 frames)
+    "max_goal_lead_mm": 1.0,  # anti-windup: the goal never runs further than this ahead of the tip
+    "hold_reached_mm": 0.05,  # a Hold program is done once the tip is this close to its goal
+    "kalman_q_mm2_per_s": 1e-4,  # bias random walk, (10 µm)²/s
+    "kalman_r_mm2": 1e-4,  # vision beam noise, (10 µm)² per axis
+    "kalman_p0_mm2": 1.0,  # initial bias variance, (1 mm)²: any calibration error is learnt from frames
+    "kalman_velocity": False,  # add a bias velocity to the filter state
+    "kalman_gate_chi2": 16.0,  # innovation gate (None: off)
+    "kalman_gate_resets_after": 3,  # this many gated frames in a row re-initialise the bias
+    "pose_history_s": 0.5,  # geometric predictions kept for late vision results
+    "offset_mm": NOMINAL_TIP_OFFSET_MM,  # until set_calibration
+}
