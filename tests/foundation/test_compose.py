@@ -53,7 +53,7 @@ def test_compose_validates_and_matches_launcher():
                for p in router["ports"]), router["ports"]
 
 
-def test_client_config_is_client_mode_without_scouting():
+def test_client_config_is_client_mode_without_scouting(without_acl):
     from services import zconfig
     import json
     conf = zconfig.client_config("tcp/127.0.0.1:1")

@@ -61,8 +61,11 @@ def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
                           stdout=open(tmp_path / "up.log", "wb"), stderr=subprocess.STDOUT)
     try:
         beats: dict[str, dict] = {}
-        conf = _plain(endpoint, "orchestrator")   # the one identity that may write controller/cmd
         deadline = time.monotonic() + 45
+        password = ROOT / ".micron" / "identities" / "orchestrator" / "password"
+        while not password.exists() and time.monotonic() < deadline:   # `micron up` makes it as it starts
+            time.sleep(0.1)
+        conf = _plain(endpoint, "orchestrator")   # the one identity that may write controller/cmd
         opened = None
         while opened is None and time.monotonic() < deadline:
             try:
