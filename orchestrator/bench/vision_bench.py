@@ -10,9 +10,8 @@ median of 3 ms or less on the 2-core machine) and, on hardware_sim frames, how f
 tip found are from the simulator's truth (mean Euclidean px; the tip with each camera's end-cap
 aspect, as the calibration uses it), so a faster detector is seen to be no worse.
 
---detector pipeline (the default) times what the vision service runs, FramePipeline; --detector
-tracking times StereoDetector (the same detectors, plus the end cap's aspect from the probe's 3D
-axis). OpenCV runs on one thread, as in the vision service (--threads to change it).
+It times what the vision service runs, FramePipeline. OpenCV runs on one thread, as in the vision
+service (--threads to change it).
 """
 from __future__ import annotations
 
@@ -22,7 +21,6 @@ import time
 import cv2
 import numpy as np
 
-from services.vision.stereo import StereoDetector
 from services.vision.tip import end_aspect_for_axis, tip_px_with_aspect
 from services.geometry.camera import camera_centre_mm, project
 from services.vision.pipeline import FramePipeline
@@ -52,8 +50,7 @@ def _sim_frames(n: int, scenario: str, seed: int):
 def _errors_px(out, truth, M_l, M_r) -> tuple[list[float], list[float]]:
     """Beam and tip errors (px) of one pair's detections against the true projections."""
     tip_mm, axis, hit_mm = truth
-    beams = (out.beam_left_px, out.beam_right_px) if hasattr(out, "beam_left_px") else \
-        tuple(b.uv_px if b.valid else None for b in (out.beam_left, out.beam_right))
+    beams = (out.beam_left_px, out.beam_right_px)
     beam_err, tip_err = [], []
     for M, beam, tip in ((M_l, beams[0], out.tip_left), (M_r, beams[1], out.tip_right)):
         if beam is not None and hit_mm is not None:
@@ -80,7 +77,7 @@ def _synthetic_frames(n: int, seed: int):
 
 
 def run(pairs: int = 60, scenario: str = "clamped", seed: int = 1, synthetic: bool = False,
-        repeats: int = 3, detector: str = "pipeline") -> dict:
+        repeats: int = 3) -> dict:
     if synthetic:
         (frames, M_l, M_r), truths = _synthetic_frames(pairs, seed), None
     else:
@@ -90,7 +87,7 @@ def run(pairs: int = 60, scenario: str = "clamped", seed: int = 1, synthetic: bo
     beam_err, tip_err = [], []
     for rep in range(repeats):
         # fresh: the first pair searches whole frames
-        det = _pipeline(M_l, M_r) if detector == "pipeline" else StereoDetector(M_l, M_r)
+        det = _pipeline(M_l, M_r)
         for i, (left, right) in enumerate(frames):
             t0, c0 = time.perf_counter(), time.process_time()
             out = det.process(left, right)
@@ -117,12 +114,10 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--seed", type=int, default=1)
     ap.add_argument("--synthetic", action="store_true", help="use the tests' renderer, not hardware_sim")
     ap.add_argument("--threads", type=int, default=1, help="cv2.setNumThreads (the vision service uses 1)")
-    ap.add_argument("--detector", choices=("pipeline", "tracking"), default="pipeline",
-                    help="pipeline: the vision service's FramePipeline; tracking: StereoDetector")
     a = ap.parse_args(argv)
     cv2.setNumThreads(a.threads)
-    r = run(a.pairs, a.scenario, a.seed, a.synthetic, detector=a.detector)
-    src = ("synthetic" if a.synthetic else f"hardware_sim {a.scenario} seed {a.seed}") + f", {a.detector} detector"
+    r = run(a.pairs, a.scenario, a.seed, a.synthetic)
+    src = ("synthetic" if a.synthetic else f"hardware_sim {a.scenario} seed {a.seed}")
     print(f"{src}: {r['pairs']} pairs ({r['valid_pairs']} with beam and tip valid), "
           f"OpenCV threads {r['opencv_threads']}")
     print(f"per pair: median {r['wall_median_ms']:.2f} ms wall (p90 {r['wall_p90_ms']:.2f}), "

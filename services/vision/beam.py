@@ -97,9 +97,9 @@ def detect_beam(image_bgr: np.ndarray, hint_px=None, params: BeamParams | None =
                 frame: CoarseFrame | None = None) -> BeamDetection:
     """Find the red aiming beam: sub-pixel centre, or why not.
 
-    hint_px (u, v): search only within hint_radius_px of it (the previous detection; the caller
-    retries without a hint when that fails); if nothing is found there and the surface at the hint
-    has turned dark, the beam is on the burn it just made: low_contrast. frame:
+    hint_px (u, v): search only within hint_radius_px of it (the previous valid detection; the
+    pipeline searches the whole frame on the next pair when that fails); if nothing is found there
+    and the surface at the hint has turned dark, the beam is on the burn it just made: low_contrast. frame:
     the CoarseFrame of image_bgr, when the caller shares one with the tip detector.
     Reasons: saturated (the laser flash washed the frame out); ok / low_contrast (a spot whose
     redness above the surface is at least min_contrast_ok / only min_contrast_found); ambiguous

@@ -38,6 +38,8 @@ class PairResult:
     tip_mm: np.ndarray | None
     tip_left: object = None            # the TipDetections, for the calibration's end-cap correction
     tip_right: object = None
+    beam_left: object = None           # the BeamDetections (each image's own reason)
+    beam_right: object = None
 
 
 def failed_pair() -> PairResult:
@@ -146,7 +148,7 @@ class FramePipeline:
             if tip_ok:
                 tip_mm = triangulate(self.M_left, self.M_right, _px(tl)[None], _px(tr)[None])[0]
         return PairResult(_px(bl), _px(br), beam_ok, _pair_reason(bl.reason, br.reason), beam_mm,
-                          _px(tl), _px(tr), tip_ok, tip_mm, tl, tr)
+                          _px(tl), _px(tr), tip_ok, tip_mm, tl, tr, bl, br)
 
 
 class VisionHistory:

@@ -1,6 +1,6 @@
 """The tool tip in one image (paper II.C.1): the far end of the dark grey shaft, found on the
 4x-downsampled frame and refined at full resolution in a strip along the shaft; the end cap's
-aspect from the probe's 3D axis, and that axis from the shaft's lines in both images.
+aspect from the probe's 3D axis.
 """
 from __future__ import annotations
 
@@ -9,7 +9,6 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
-from services.geometry.camera import project, triangulate
 from services.vision.coarse import DOWNSAMPLE, CoarseFrame, _coarse_to_full, _median
 
 TIP_REASONS = ("ok", "not_found", "saturated")
@@ -341,24 +340,3 @@ def tip_px_with_aspect(tip: TipDetection, end_aspect: float) -> np.ndarray:
         return tip.uv_px
     return tip.uv_px - tip.axis * (np.pi * tip.width_px / 8.0) * (end_aspect - tip.end_aspect)
 
-
-def tool_axis_from_images(M_left: np.ndarray, M_right: np.ndarray, tip_left: TipDetection,
-                          tip_right: TipDetection, min_plane_angle_deg: float = 3.0) -> np.ndarray | None:
-    """The probe's 3D direction (unit, toward the tip) from the shaft's image lines: each line
-    back-projects to a plane through its camera, and the probe lies on both planes."""
-    if not (tip_left.valid and tip_right.valid):
-        return None
-    planes = []
-    for M, t in ((M_left, tip_left), (M_right, tip_right)):
-        p = np.array([t.u_px, t.v_px, 1.0])
-        q = np.array([t.u_px + t.axis[0], t.v_px + t.axis[1], 1.0])
-        planes.append(np.asarray(M, dtype=np.float64).T @ np.cross(p, q))
-    n_l, n_r = planes[0][:3], planes[1][:3]
-    d = np.cross(n_l / np.linalg.norm(n_l), n_r / np.linalg.norm(n_r))
-    if np.linalg.norm(d) < np.sin(np.deg2rad(min_plane_angle_deg)):
-        return None  # the shaft lies near an epipolar plane: the two planes nearly coincide
-    d /= np.linalg.norm(d)
-    # Orient it like the left image's axis (border -> tip).
-    X = triangulate(M_left, M_right, tip_left.uv_px, tip_right.uv_px)[0]
-    step = project(M_left, X + d)[0] - project(M_left, X)[0]
-    return d if step @ tip_left.axis > 0 else -d

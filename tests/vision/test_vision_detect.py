@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from services.vision.beam import BEAM_REASONS, BeamParams, detect_beam
-from services.vision.stereo import StereoDetector
+from services.vision.pipeline import FramePipeline
 from services.vision.tip import TipDetection, TipParams, detect_tip, end_aspect_for_axis, tip_px_with_aspect
 from services.geometry.camera import project, triangulate
 from orchestrator.bench.synthetic import render_scene, stereo_rig
@@ -145,7 +145,7 @@ def test_end_aspect_for_axis():
     assert end_aspect_for_axis(d, [0.0, 0.0, 200.0], [0.0, 0.0, 0.0]) == pytest.approx(np.cos(np.deg2rad(25)))
 
 
-def test_stereo_detector_triangulates_beam_and_tip():
+def test_pipeline_triangulates_beam_and_tip():
     M_l, M_r = stereo_rig()
     beam_mm = np.array([0.2, -0.1, 0.0])
     tip_mm = np.array([0.6, 0.3, 1.0])
@@ -153,7 +153,8 @@ def test_stereo_detector_triangulates_beam_and_tip():
     d = np.array([1.0, 0.5]) / np.hypot(1.0, 0.5)
     left = render_scene(15, "paper", beam_px=pl[0], tip_px=pl[1], tool_toward=d)
     right = render_scene(16, "paper", beam_px=pr[0], tip_px=pr[1], tool_toward=d)
-    det = StereoDetector(M_l, M_r)
+    det = FramePipeline()
+    det.set_calibration(M_l, M_r)
     out = det.process(left, right)
     assert out.beam_valid and out.tip_valid and out.beam_reason == "ok"
     # 0.1 px in each image is about 1 um laterally and 10 um in depth with a 23 mm base.

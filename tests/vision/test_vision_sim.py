@@ -8,7 +8,7 @@ from hardware_sim.world import World  # noqa: E402
 
 from services.vision.calibrate import calibrate  # noqa: E402
 from services.vision.beam import detect_beam  # noqa: E402
-from services.vision.stereo import StereoDetector  # noqa: E402
+from services.vision.pipeline import FramePipeline  # noqa: E402
 from services.vision.tip import TipParams, detect_tip, end_aspect_for_axis, tip_px_with_aspect  # noqa: E402
 from services.geometry.camera import project  # noqa: E402
 from orchestrator.bench.simdata import scan  # noqa: E402
@@ -67,7 +67,7 @@ def _fire_into_next_exposure(w):
 def test_saturated_then_low_contrast_on_the_new_burn(scenario):
     w = World.from_scenario(scenario, seed=2)
     first = next(iter(scan(1, seed=2, world=w)))
-    det = StereoDetector()
+    det = FramePipeline()
     out = det.process(first.left, first.right)
     assert out.beam_valid and out.tip_valid
     _fire_into_next_exposure(w)
