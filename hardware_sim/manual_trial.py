@@ -4,28 +4,22 @@
 
 Paper, Table I: manual 1.0 Hz 104 +- 55 um (max 265), 0.5 Hz 102 +- 57 um. The operator's parameters
 were tuned once, at 1.0 Hz, for a mean near 100 um (the brief: between 60 and 160 um).
-The pattern is the paper's: 32 targets about 600 um apart on circles of 1, 2 and 3 mm diameter
-(5 + 11 + 16), around the neutral aim point, in surface coordinates.
+The pattern is the paper's, from the planner (orchestrator.patterns.paper_pattern): 32 targets
+about 600 um apart on circles of 1, 2 and 3 mm diameter (5 + 11 + 16), around the neutral aim
+point, in surface coordinates; every ring starts on +u (the operator's trial, not staggered).
 """
 from __future__ import annotations
 
 import argparse
-import math
 
 import numpy as np
 
+from orchestrator.patterns import paper_pattern
+
 from .world import World
 
-RING_DIAMETERS_MM = (1.0, 2.0, 3.0)
-RING_COUNTS = (5, 11, 16)  # 600 um spacing, apportioned to 32 in all
-
-
 def ring_targets_uv(centre_uv_mm: np.ndarray) -> np.ndarray:
-    pts = []
-    for d, n in zip(RING_DIAMETERS_MM, RING_COUNTS):
-        a = 2.0 * math.pi * np.arange(n) / n
-        pts.append(np.stack([0.5 * d * np.cos(a), 0.5 * d * np.sin(a)], axis=1))
-    return np.vstack(pts) + np.asarray(centre_uv_mm)[None, :2]
+    return paper_pattern(stagger=False).targets_uv_mm + np.asarray(centre_uv_mm)[None, :2]
 
 
 def run_manual_trial(seed: int = 1, rate_hz: float = 1.0, scenario: str = "manual") -> dict:

@@ -16,6 +16,7 @@ import numpy as np
 
 from services.controller.core import Controller
 from services.controller.programs import Treat
+from orchestrator.patterns import paper_pattern, plane_frame
 from services.controller.servo import Plane, beam_from_pose, unit
 
 # Platform frame +z points from the platform down to the tip (conventions.md): Rx(pi) at neutral.
@@ -49,16 +50,10 @@ def plane_axes(plane: Plane) -> tuple[np.ndarray, np.ndarray]:
     return a, np.cross(plane.normal, a)
 
 
-def ring_pattern(plane: Plane, diameters_mm=(1.0, 2.0, 3.0), spacing_mm=0.6, with_centre=True) -> np.ndarray:
-    """The paper's pattern: targets ~600 µm apart on circles of 1, 2 and 3 mm, plus the centre: 1+5+10+16 = 32."""
-    a, b = plane_axes(plane)
-    pts = [np.zeros(2)] if with_centre else []
-    for d in diameters_mm:
-        n = int(round(np.pi * d / spacing_mm))
-        for k in range(n):
-            ang = 2 * np.pi * k / n
-            pts.append(0.5 * d * np.array([np.cos(ang), np.sin(ang)]))
-    return np.array([plane.point_mm + u * a + v * b for u, v in pts])
+def ring_pattern(plane: Plane) -> np.ndarray:
+    """The session's plan (orchestrator.patterns.paper_pattern: 5 + 11 + 16 = 32 targets ~600 µm
+    apart on circles of 1, 2 and 3 mm) centred on plane.point_mm."""
+    return plane_frame(plane.point_mm, plane.normal, plane_axes(plane)[0]).to_mm(paper_pattern().targets_uv_mm)
 
 
 def pose_from_goal(tip_mm, rcm_mm, offset_mm) -> tuple[np.ndarray, np.ndarray]:
