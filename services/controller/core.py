@@ -504,8 +504,7 @@ class Controller:
             elif poll.fire_if_ok:
                 self._shot_id += 1
                 target_id = prog.target_ids[self._idx]
-                fire = FireRequest(stamp_ns, self._shot_id, target_id, self._idx, target.copy(),
-                                   il.conditions_to_dict(cond))
+                fire = FireRequest(stamp_ns, self._shot_id, target_id, self._idx, target.copy(), cond)
                 self._pending = {"shot_id": self._shot_id, "target_id": target_id, "index": self._idx,
                                  "stamp_ns": stamp_ns, "err_um": self._err_um, "meas_um": self._meas_err_um}
                 trig.fired(stamp_ns)

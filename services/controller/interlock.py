@@ -61,10 +61,6 @@ class FireConditions:
     vision_stale_after_ns: int = DEFAULT_VISION_STALE_AFTER_NS
 
 
-    def to_dict(self) -> dict:
-        return conditions_to_dict(self)
-
-
 @dataclass(frozen=True)
 class Decision:
     ok: bool
@@ -120,26 +116,3 @@ class Interlock:
                 self.counts[r] += 1
         return Decision(not refusals, refusals)
 
-
-# --- the wire form ------------------------------------------------------------------------------
-def conditions_to_dict(c: FireConditions) -> dict:
-    """Plain types only (ints, floats, bools, strs, lists, None), for msgpack."""
-    return {
-        "stamp_ns": int(c.stamp_ns),
-        "vision_frame_stamp_ns": None if c.vision_frame_stamp_ns is None else int(c.vision_frame_stamp_ns),
-        "beam_valid": bool(c.beam_valid),
-        "beam_mm": None if c.beam_mm is None else [float(v) for v in c.beam_mm],
-        "d_tip_mm": None if c.d_tip_mm is None else float(c.d_tip_mm),
-        "d_lim_mm": float(c.d_lim_mm),
-        "depth_tolerance_mm": float(c.depth_tolerance_mm),
-        "tracking": bool(c.tracking),
-        "tracker_healthy": bool(c.tracker_healthy),
-        "target_id": None if c.target_id is None else int(c.target_id),
-        "plan_target_ids": [int(i) for i in c.plan_target_ids],
-        "burnt_target_ids": [int(i) for i in c.burnt_target_ids],
-        "avoidance_zones": [[[float(v) for v in ctr], float(r)] for ctr, r in c.avoidance_zones],
-        "plane_normal": None if c.plane_normal is None else [float(v) for v in c.plane_normal],
-        "phase": str(c.phase),
-        "operator_enable": bool(c.operator_enable),
-        "vision_stale_after_ns": int(c.vision_stale_after_ns),
-    }

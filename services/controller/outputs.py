@@ -6,6 +6,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .interlock import FireConditions
+
 
 @dataclass(frozen=True)
 class GoalCommand:
@@ -23,7 +25,7 @@ class FireRequest:
     target_id: int
     target_index: int
     target_mm: np.ndarray
-    conditions: dict  # interlock.conditions_to_dict: the controller's record of why it fired (not sent)
+    conditions: FireConditions  # what the interlock passed: the controller's record of why it fired (not sent)
 
 
 @dataclass(frozen=True)

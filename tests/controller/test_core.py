@@ -195,13 +195,10 @@ def test_fire_requests_carry_increasing_shot_ids_and_the_burnt_targets():
     assert ctrl.program_done and len(fires) == 2
     f = fires[0]
     assert f.target_id == 0 and f.target_index == 0 and f.shot_id == 1
-    assert il.evaluate(il.FireConditions(**{**f.conditions, "plan_target_ids": tuple(f.conditions["plan_target_ids"]),
-                                             "burnt_target_ids": tuple(f.conditions["burnt_target_ids"]),
-                                             "beam_mm": tuple(f.conditions["beam_mm"]),
-                                             "avoidance_zones": (), "plane_normal": tuple(f.conditions["plane_normal"])})) == []
+    assert il.evaluate(f.conditions) == []
     assert fires[1].shot_id > f.shot_id
     # the second command knows the first target is burnt
-    assert fires[1].conditions["burnt_target_ids"] == [0]
+    assert fires[1].conditions.burnt_target_ids == (0,)
 
 
 def test_laser_event_timeout_faults_and_stops():

@@ -96,10 +96,3 @@ def test_several_reasons_at_once_each_counted():
     d = lock.check(good(phase="idle", operator_enable=False, beam_valid=False))
     assert d.refusals == [il.BEAM_INVALID, il.NOT_TREATING, il.OPERATOR_ENABLE_RELEASED]
     assert lock.counts[il.BEAM_INVALID] == lock.counts[il.NOT_TREATING] == lock.counts[il.OPERATOR_ENABLE_RELEASED] == 1
-
-
-def test_conditions_record_holds_plain_types():
-    c = good()
-    d = il.conditions_to_dict(c)
-    assert c.to_dict() == d and d["target_id"] == c.target_id
-    assert all(isinstance(v, (int, float, bool, str, list, type(None))) for v in d.values())
