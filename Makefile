@@ -31,8 +31,8 @@ run: setup
 test: setup
 	@echo "test: system packages the tests use (docker-compose, chromium)"
 	@bash tests/setup_system.sh
-	@echo "test: $(BIN)/python -m pytest -q"
-	@$(BIN)/python -m pytest -q
+	@echo "test: $(BIN)/python -m pytest -q -n 2 --dist loadfile"
+	@$(BIN)/python -m pytest -q -n 2 --dist loadfile
 
 clean:
 	rm -rf $(VENV) runs .pytest_cache
