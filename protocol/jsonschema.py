@@ -8,7 +8,7 @@ every fixed dimension as constants; `data` holds prod(shape) * itemsize little-e
 convention for binary in JSON (`{"type": "string", "contentEncoding": "base64"}`); in msgpack they
 are `bin`. Nested messages are `$ref`s into `$defs`, keyed by their schema name.
 
-VIEW, what the Foxglove export and bridge write (services/export/jsonview.py), describes the same
+VIEW, what the Foxglove export and bridge write (services/scene/jsonview.py), describes the same
 message as plain JSON: arrays as nested lists of numbers of their shape, nested messages written
 out in place (not every JSON schema reader follows refs), and non-finite floats as null where a
 field allows them (JSON has no NaN).

@@ -1,1 +1,1 @@
-"""Recordings and live messages in forms other tools read: JSON views with JSON schemas, JPEG images."""
+"""Recordings as files other tools read: Foxglove MCAP (JSON views, the 3D scene) and ROS 2 MCAP (CDR)."""

@@ -26,7 +26,7 @@ import protocol
 from protocol import keys
 from protocol import messages as m
 from protocol.codec import DecodeError, unpack
-from services.export import images, jsonview
+from services.scene import images, jsonview
 from services.foxglove.scene import INPUT_KEYS as SCENE_KEYS
 from services.foxglove.scene import FoxgloveScene
 from services.foxglove.scene import topics as scene_topics

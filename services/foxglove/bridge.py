@@ -3,7 +3,7 @@
 Channels are made up front from the key table, so the Foxglove app lists them before anything
 flows: every published key (a `*` expanded over the declared services), but not simulator truth
 (only scoring and tests read it), queries or liveliness tokens. JSON channels carry the JSON view of
-their message (services/export/jsonview.py) with its schema; the cameras are
+their message (services/scene/jsonview.py) with its schema; the cameras are
 `foxglove.CompressedImage` (JPEG), decimated to `camera_fps` because encoding costs CPU; JSON keys
 are capped at `json_hz` (the 1 kHz pose and goal would cost a core in Python, beside the rig).
 The node subscribes to a key only while a Foxglove client subscribes to its channel: nobody watching
@@ -22,7 +22,7 @@ import protocol
 from protocol import keys as K
 from protocol import messages as m
 from protocol.codec import DecodeError, Message
-from services.export import images, jsonview
+from services.scene import images, jsonview
 from services.monitor.rate import RateCap
 
 

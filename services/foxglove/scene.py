@@ -3,7 +3,7 @@ frames asap -> handle -> platform -> tip, the cameras and the surface; `foxglove
 surface, the targets, the burns coloured by error (green at 0, red at the threshold) and the probe's
 ray; `foxglove.CameraCalibration` per camera, on the frame the CompressedImage channels name, so an
 image panel overlays the 3D scene. The same frames and burns as the ROS 2 mapping
-(services/ros2/scene.py); metres, as there. The live bridge and `micron export --foxglove` both use
+(services/scene/scene.py); metres, as there. The live bridge and `micron export --foxglove` both use
 it; messages are stamped with the caller's time (the receive or log time the images use too).
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ import numpy as np
 from foxglove import messages as fm
 
 from protocol import messages as m
-from services.ros2.scene import CAMERAS, WORLD, Scene
+from services.scene.scene import CAMERAS, WORLD, Scene
 
 MM = 1e-3
 TARGET_DIAMETER_MM = 0.10

@@ -19,9 +19,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
-from services.export import images
+from services.scene import images
 from services.ros2 import types as t
-from services.ros2.scene import CAMERAS, WORLD, Scene, camera_frame
+from services.scene.scene import CAMERAS, WORLD, Scene, camera_frame
 
 MM = 1e-3
 IDENTITY_Q = np.array([0.0, 0.0, 0.0, 1.0])

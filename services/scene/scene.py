@@ -21,8 +21,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
+from protocol.rig import NOMINAL_TIP_OFFSET_MM
 
-NOMINAL_OFFSET_MM = np.array([0.0, 0.0, 54.0])
+NOMINAL_OFFSET_MM = np.array(NOMINAL_TIP_OFFSET_MM)
 WORLD = "asap"
 CAMERAS = ("left", "right")
 

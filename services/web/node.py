@@ -28,7 +28,7 @@ import zenoh
 import protocol
 from protocol import messages as m
 from protocol.codec import DecodeError
-from services.export import images
+from services.scene import images
 from services.monitor.model import KEYS, MonitorModel
 from services.monitor.rate import RateCap
 from services.node import Node, serve

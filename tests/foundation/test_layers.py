@@ -16,9 +16,9 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     # what other services read with: MCAP reading; then the monitors' model
     ("services.recorder",),
     ("services.monitor",),
-    # the views of the rig for other tools (JSON, Foxglove, ROS 2): they share their scene and
-    # conversions with each other, so they are one unit to the check (a cycle still to be cut)
-    ("services.export", "services.foxglove", "services.ros2"),
+    ("services.scene",),        # the rig's 3D scene and the conversions the views share (JPEG, JSON)
+    ("services.foxglove", "services.ros2"),   # the live views of the rig for other tools
+    ("services.export",),       # recordings as Foxglove and ROS 2 files: the views' mappings, offline
     ("services.device", "services.vision", "services.tracker", "services.controller", "services.scoring",
      "services.web", "orchestrator"),
     ("hardware_sim",),          # a driver behind services/device/driver.py, like any other
@@ -26,7 +26,6 @@ FLOORS: tuple[tuple[str, ...], ...] = (
     ("orchestrator.cli",),      # the `micron` command: above everything
 )
 FLOOR = {unit: i for i, units in enumerate(FLOORS) for unit in units}
-SHARED = {"services.export", "services.foxglove", "services.ros2"}   # may import each other
 PACKAGES = ("protocol", "services", "hardware_sim", "orchestrator")
 
 
@@ -78,7 +77,7 @@ def test_every_import_goes_down():
         src = unit_of(mod)
         for name, line in imports(path):
             dst = _target_unit(name)
-            if dst is None or dst == src or {src, dst} <= SHARED:
+            if dst is None or dst == src:
                 continue
             if FLOOR[dst] >= FLOOR[src]:
                 wrong.append(f"{path.relative_to(ROOT)}:{line} ({src}, floor {FLOOR[src]}) imports {name} "

@@ -16,7 +16,7 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 
 from orchestrator.cli import main as micron
 from protocol import messages as m
-from services.export import jsonview
+from services.scene import jsonview
 from services.recorder.mcap_writer import SessionRecorder
 from tests.foundation.test_protocol import sample
 
