@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from protocol import graph
+from protocol import genfile, graph
 
 OUT = Path(__file__).resolve().parent.parent / "docker-compose.yml"
 
@@ -99,13 +99,7 @@ def render(g: graph.Graph | None = None) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    text = render()
-    if argv and argv[0] == "--check":
-        return 0 if OUT.exists() and OUT.read_text() == text else 1
-    OUT.write_text(text)
-    print(f"wrote {OUT}")
-    return 0
+    return genfile.main(render, OUT, argv)
 
 
 if __name__ == "__main__":

@@ -4,7 +4,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from protocol import graph
+from protocol import genfile, graph
 from protocol import keys as K
 from protocol import messages as m
 from protocol.codec import Spec
@@ -173,13 +173,7 @@ def render() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    argv = sys.argv[1:] if argv is None else argv
-    text = render()
-    if argv and argv[0] == "--check":
-        return 0 if OUT.exists() and OUT.read_text() == text else 1
-    OUT.write_text(text)
-    print(f"wrote {OUT}")
-    return 0
+    return genfile.main(render, OUT, argv)
 
 
 if __name__ == "__main__":
