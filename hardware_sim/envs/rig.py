@@ -21,9 +21,10 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from hardware_sim.world import World
+from protocol.rig import NOMINAL_TIP_OFFSET_MM
 
 CONFIGS = Path(__file__).resolve().parents[2] / "configs"
-NOMINAL_OFFSET_MM = np.array([0.0, 0.0, 54.0])   # docs/conventions.md: the software's offset before calibration
+NOMINAL_OFFSET_MM = np.array(NOMINAL_TIP_OFFSET_MM)   # the software's offset before calibration
 # configs/session.yaml (what `micron session` runs) or its quick variant (tests, demos)
 CALIBRATIONS = {"session": (), "quick": ("session-quick.yaml",)}
 

@@ -24,6 +24,7 @@ import zenoh
 from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
+from protocol.rig import NOMINAL_TIP_OFFSET_MM
 from services.controller.core import Controller
 from services.controller.programs import Hold, Trajectory, Treat
 from services.node import Node, serve
@@ -186,7 +187,7 @@ class ControllerNode:
             if not self.answered:
                 sent, self.sent_this_tick = self.sent_this_tick, 0
                 self.node.publish("device/cmd/goal", m.Goal(stamp_ns=pose.stamp_ns, tip_mm=np.zeros(3),
-                                                           rcm_mm=np.zeros(3), offset_mm=np.array([0.0, 0.0, 54.0]),
+                                                           rcm_mm=np.zeros(3), offset_mm=np.array(NOMINAL_TIP_OFFSET_MM),
                                                            hold=True, commands=sent))
         try:
             self.publish_state(force=True)
