@@ -1,12 +1,15 @@
-"""How fast micron/Photocoag-v0 steps against real time, on one core.
+"""How fast micron/Photocoag-v0 steps against real time, on one core, over several rigs.
 
-    python -m hardware_sim.envs.bench [--scenario handheld] [--seconds 5] [--fidelity F]
+    python -m hardware_sim.envs.bench [--scenario handheld] [--seeds 1-10] [--seconds 2] [--fidelity F]
+                                      [--rig-cache DIR]
 
-Pins itself to one CPU and runs, in one process and one after the other: the bare World (its own
+Pins itself to one CPU and, for each rig seed, runs one after the other: the bare World (its own
 step loop, the reference), the environment state-only at 1 and 10 ticks per step, and with images
-at 1 tick per step. Each row is device seconds per CPU second of this process (CPU time, not wall
-time, so other load on a shared machine changes it less) and per wall second. The rig's
-calibration at reset is not counted (it is cached per process and timed apart).
+at 1 tick per step (the frames at the camera rate, as by default, and with hold_frames=True, a
+copy of the latest pair in every step). Each figure is device seconds per CPU second of this
+process (CPU time, not wall time, so other load on a shared machine changes it less); the summary
+gives the mean, the spread (std) and the worst over the seeds. The rig's calibration at reset is
+not counted (it is cached, and timed apart).
 """
 from __future__ import annotations
 
@@ -16,19 +19,35 @@ import time
 
 import numpy as np
 
+ROWS = (("World.step alone (reference)", None),
+        ("env state-only, 1 tick/step", dict(images=False, ticks_per_step=1)),
+        ("env state-only, 10 ticks/step", dict(images=False, ticks_per_step=10)),
+        ("env images, 1 tick/step", dict(images=True, ticks_per_step=1)),
+        ("env images, 1 tick/step, hold_frames", dict(images=True, ticks_per_step=1, hold_frames=True)))
 
-def _timed(fn) -> tuple[float, float]:
-    c0, w0 = time.process_time(), time.perf_counter()
+
+def _cpu(fn) -> float:
+    c0 = time.process_time()
     fn()
-    return time.process_time() - c0, time.perf_counter() - w0
+    return time.process_time() - c0
+
+
+def seeds_arg(text: str) -> list[int]:
+    out = []
+    for part in text.split(","):
+        lo, _, hi = part.partition("-")
+        out += list(range(int(lo), int(hi or lo) + 1))
+    return out
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenario", default="handheld")
     p.add_argument("--fidelity", default=None)
-    p.add_argument("--seconds", type=float, default=5.0, help="device seconds per row")
+    p.add_argument("--seeds", default="1-10", help="rig seeds, e.g. 1-10 or 1,4,7")
+    p.add_argument("--seconds", type=float, default=2.0, help="device seconds per row")
     p.add_argument("--calibration", default="quick", choices=("session", "quick"))
+    p.add_argument("--rig-cache", default=None, help="calibrated rigs kept here (default $MICRON_RIG_CACHE)")
     a = p.parse_args(argv)
     if hasattr(os, "sched_setaffinity"):
         os.sched_setaffinity(0, {sorted(os.sched_getaffinity(0))[0]})
@@ -37,32 +56,38 @@ def main(argv=None) -> int:
     import gymnasium as gym
 
     import hardware_sim.envs  # noqa: F401
+    from hardware_sim.envs import rig as rig_mod
     from hardware_sim.envs.photocoag import prepared_rig
 
-    cpu, wall = _timed(lambda: prepared_rig(a.scenario, 1, a.fidelity, a.calibration, None))
-    print(f"rig calibration ({a.calibration}, {a.scenario}, seed 1): cpu {cpu:.1f} s, wall {wall:.1f} s (once per rig)")
+    cache = rig_mod.cache_dir(a.rig_cache)
     ticks = int(round(a.seconds * 1000))
-
-    def bare():
-        w = prepared_rig(a.scenario, 1, a.fidelity, a.calibration, None).world
-        return lambda: w.run(ticks)
-
-    rows = [("World.step alone (reference)", bare())]
-    for label, kw in (("env state-only, 1 tick/step", dict(images=False, ticks_per_step=1)),
-                      ("env state-only, 10 ticks/step", dict(images=False, ticks_per_step=10)),
-                      ("env images, 1 tick/step", dict(images=True, ticks_per_step=1))):
-        env = gym.make("micron/Photocoag-v0", scenario=a.scenario, fidelity=a.fidelity, calibration=a.calibration,
-                       rig_seed=1, random_start_s=0.0, time_limit_s=a.seconds + 1.0, **kw)
-        env.reset(seed=0)
-        hold = np.zeros(4, np.float32)   # hold the goal, never fire: the episode runs the whole time
-        n = ticks // kw["ticks_per_step"]
-        rows.append((label, lambda env=env, n=n: [env.step(hold) for _ in range(n)]))
-    print(f"{'':34s} {'device s':>8s} {'cpu s':>7s} {'wall s':>7s} {'x real time (cpu)':>18s} {'(wall)':>7s}")
-    for label, fn in rows:
-        cpu, wall = _timed(fn)
-        print(f"{label:34s} {a.seconds:8.2f} {cpu:7.2f} {wall:7.2f} {a.seconds / cpu:18.1f} {a.seconds / wall:7.1f}",
-              flush=True)
-    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (a shared machine: wall figures vary)")
+    hold = np.zeros(4, np.float32)   # hold the goal, never fire: the episode runs the whole time
+    seeds = seeds_arg(a.seeds)
+    x = np.full((len(seeds), len(ROWS)), np.nan)
+    print(f"{a.scenario}, {a.fidelity or 'ideal'} rig, {a.seconds:g} device s per row; x real time = device s / CPU s")
+    print(f"{'seed':>4s} {'calib cpu s':>11s} " + " ".join(f"{i + 1:>6d}" for i in range(len(ROWS))), flush=True)
+    for si, seed in enumerate(seeds):
+        calib = _cpu(lambda: prepared_rig(a.scenario, seed, a.fidelity, a.calibration, None, cache))
+        for ri, (_, kw) in enumerate(ROWS):
+            if kw is None:
+                w = prepared_rig(a.scenario, seed, a.fidelity, a.calibration, None, cache).world
+                cpu = _cpu(lambda: w.run(ticks))
+            else:
+                env = gym.make("micron/Photocoag-v0", scenario=a.scenario, fidelity=a.fidelity,
+                               calibration=a.calibration, rig_seed=seed, random_start_s=0.0,
+                               time_limit_s=a.seconds + 1.0, rig_cache=cache, **kw)
+                env.reset(seed=0)
+                n = ticks // kw["ticks_per_step"]
+                cpu = _cpu(lambda: [env.step(hold) for _ in range(n)])
+                env.close()
+            x[si, ri] = a.seconds / cpu
+        print(f"{seed:4d} {calib:11.1f} " + " ".join(f"{v:6.1f}" for v in x[si]), flush=True)
+    print("\nx real time (CPU), over seeds " + a.seeds)
+    print(f"{'':40s} {'mean':>6s} {'spread':>6s} {'worst':>6s}")
+    for ri, (label, _) in enumerate(ROWS):
+        col = x[:, ri]
+        print(f"{ri + 1}. {label:37s} {col.mean():6.2f} {col.std():6.2f} {col.min():6.2f}")
+    print(f"load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores at the end (a shared machine)")
     return 0
 
 

@@ -14,8 +14,11 @@ Observation (a dict; "images", "frame_new" and "frame_time_s" only with images=T
   target_index  index of the current target in the plan (len(plan) once all are burnt)
   laser_fired   1 if a pulse started during this step
   fire_refused  1 if this step's fire request was refused (see below)
-  images        (2, 600, 800, 3) uint8: the latest left and right frames (bgr8, 30 Hz)
-  frame_new     1 if that frame was triggered during this step; frame_time_s (1,) its trigger time
+  images        (2, 600, 800, 3) uint8: the left and right frames (bgr8) at the camera rate (30 Hz):
+                the pair triggered during this step (frame_new = 1), zeros between frames (a read-only
+                array that costs nothing; hold_frames=True repeats a copy of the latest pair instead,
+                ~0.2 ms a step); a step of several ticks shows the last pair it triggered
+  frame_new     1 if a frame was triggered during this step; frame_time_s (1,) the latest one's trigger time
 The rig's calibration, plane and plan (RigKnowledge: estimates) are in reset's info["rig"].
 
 Action: Box(-1, 1, (4,)). a[:3] * max_increment_mm moves the tip goal (ASAP mm), which is then kept
@@ -38,6 +41,11 @@ info: time_s, treat_time_s (start to the last pulse), burns_done, burn_errors_um
 (-1 where unburnt), refusals (by reason), refused_fires, end ("", "done", "off_plan",
 "avoidance_zone", "time_limit"), and the step's burn (target_index, error_um) when one landed.
 
+Rig cache: rig_cache=DIR (or MICRON_RIG_CACHE) keeps each calibrated rig in DIR as a pickle, keyed
+by its arguments and a hash of the simulator's, vision's and planner's sources and configs; the first
+process to need a rig calibrates it (others wait on a lock) and every later one, e.g. each worker
+of an AsyncVectorEnv, loads it in well under a second. The directory is trusted like code.
+
 Seeds: with rig_seed=None (default) reset(seed=S) builds World(scenario, S), the rig of
 `micron session --seed S`, and calibrates it (several CPU seconds, cached per process). With a
 fixed rig_seed every episode uses that one calibrated rig, and the episode's seed draws a start
@@ -47,6 +55,7 @@ from __future__ import annotations
 
 import copy
 import math
+import pickle
 from collections import OrderedDict
 
 import gymnasium as gym
@@ -62,27 +71,31 @@ _CACHE: OrderedDict = OrderedDict()     # (scenario, seed, fidelity, calibration
 CACHE_SIZE = 6
 
 
-def prepared_rig(scenario: str, seed: int, fidelity, calibration, pattern_uv_mm) -> rig_mod.PreparedRig:
-    """A calibrated rig, built once per process for each key; callers get a deep copy."""
+def prepared_rig(scenario: str, seed: int, fidelity, calibration, pattern_uv_mm, cache_dir=None) -> rig_mod.PreparedRig:
+    """A calibrated rig, built once per process for each key (and once per cache_dir, when given);
+    callers get a deep copy."""
     key = (scenario, int(seed), fidelity, repr(calibration), None if pattern_uv_mm is None
            else tuple(map(tuple, np.asarray(pattern_uv_mm, float))))
     if key not in _CACHE:
-        _CACHE[key] = rig_mod.prepare(scenario, int(seed), fidelity, calibration, pattern_uv_mm)
+        def build():
+            # through pickle once, as a rig loaded from the cache is: copies of a fresh World and of a
+            # loaded one differ in the last bit (array layouts), and episodes must not depend on where
+            # their rig came from
+            r = rig_mod.prepare(scenario, int(seed), fidelity, calibration, pattern_uv_mm)
+            return pickle.loads(pickle.dumps(r, protocol=pickle.HIGHEST_PROTOCOL))
+        _CACHE[key] = build() if cache_dir is None else rig_mod.cached(cache_dir, key, build)
         while len(_CACHE) > CACHE_SIZE:
             _CACHE.popitem(last=False)
+    elif cache_dir is not None:
+        rig_mod.cached(cache_dir, key, lambda: _CACHE[key])   # share a rig this process already has
     _CACHE.move_to_end(key)
     return copy.deepcopy(_CACHE[key])
 
 
 def _asap_rows(samples) -> np.ndarray:
-    out = np.empty((len(samples), 14))
-    for i, a in enumerate(samples):
-        row = out[i]
-        row[0:3] = a.platform_p_mm
-        row[3:7] = a.platform_q_xyzw
-        row[7:10] = a.handle_p_mm
-        row[10:14] = a.handle_q_xyzw
-    return out
+    # one concatenate for the whole step (the 1 kHz path: each numpy call costs about a microsecond)
+    return np.concatenate([x for a in samples for x in (a.platform_p_mm, a.platform_q_xyzw, a.handle_p_mm,
+                                                        a.handle_q_xyzw)]).reshape(len(samples), 14)
 
 
 class PhotocoagEnv(gym.Env):
@@ -92,7 +105,8 @@ class PhotocoagEnv(gym.Env):
                  ticks_per_step: int = 1, max_increment_mm: float = 0.5, time_limit_s: float = 60.0,
                  time_cost_per_s: float = 1.0, error_cost_per_mm: float = 10.0, off_plan_um: float = 250.0,
                  off_plan_cost: float = 100.0, calibration: str | dict = "session", rig_seed: int | None = None,
-                 random_start_s: float | None = None, pattern_uv_mm=None, render_mode: str | None = None):
+                 random_start_s: float | None = None, pattern_uv_mm=None, render_mode: str | None = None,
+                 hold_frames: bool = False, rig_cache: str | None = None):
         if scenario not in SCENARIOS:
             raise ValueError(f"scenario {scenario!r}: one of {', '.join(SCENARIOS)}")
         if fidelity is not None and fidelity.split("-")[0] not in rig_mod.fidelities():
@@ -103,6 +117,8 @@ class PhotocoagEnv(gym.Env):
             raise ValueError(f"render_mode {render_mode!r}: None or 'rgb_array'")
         rig_mod.session_config(calibration)   # a bad name fails here, not at the first reset
         self.scenario, self.fidelity, self.images = scenario, fidelity, bool(images)
+        self.hold_frames = bool(hold_frames)
+        self.rig_cache = rig_mod.cache_dir(rig_cache)
         self.k = int(ticks_per_step)
         self.max_increment_mm = float(max_increment_mm)
         self.time_limit_s, self.time_cost_per_s = float(time_limit_s), float(time_cost_per_s)
@@ -140,7 +156,7 @@ class PhotocoagEnv(gym.Env):
             world_seed = int(seed) if seed is not None else int(self.np_random.integers(0, 2 ** 31 - 1))
         else:
             world_seed = int(self.rig_seed)
-        r = prepared_rig(self.scenario, world_seed, self.fidelity, self.calibration, self.pattern_uv_mm)
+        r = prepared_rig(self.scenario, world_seed, self.fidelity, self.calibration, self.pattern_uv_mm, self.rig_cache)
         if len(r.knowledge.targets_uv_mm) != self.n_targets:
             raise ValueError(f"the plan has {len(r.knowledge.targets_uv_mm)} targets, the spaces {self.n_targets}")
         self.world_seed = world_seed
@@ -158,6 +174,7 @@ class PhotocoagEnv(gym.Env):
         self._zones_eye = k.zones_mm @ T_inv[:3, :3].T + T_inv[:3, 3]
         self._idx = 0
         self._errors = np.full(self.n_targets, -1.0)
+        self._burns_done = 0
         self._burnt_ids: dict[int, int] = {}
         self._pending: dict[int, int] = {}      # burn id -> target index
         self.refusals: dict[str, int] = {}
@@ -186,22 +203,25 @@ class PhotocoagEnv(gym.Env):
     def step(self, action):
         if self.world is None:
             raise RuntimeError("call reset() before step()")
-        a = np.asarray(action, dtype=np.float64).reshape(4)
-        if not np.isfinite(a).all():
+        a0, a1, a2, a3 = np.asarray(action, dtype=np.float64).reshape(4).tolist()
+        if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2) and math.isfinite(a3)):
             raise ValueError(f"action must be finite, got {action!r}")
-        a = a.clip(-1.0, 1.0)
         w = self.world
-        if a[0] != 0.0 or a[1] != 0.0 or a[2] != 0.0:
-            self._goal = self._in_workspace(self._goal + a[:3] * self.max_increment_mm)
+        if a0 != 0.0 or a1 != 0.0 or a2 != 0.0:
+            m = self.max_increment_mm
+            g = self._goal
+            self._goal = self._in_workspace(np.array([g[0] + min(max(a0, -1.0), 1.0) * m,
+                                                      g[1] + min(max(a1, -1.0), 1.0) * m,
+                                                      g[2] + min(max(a2, -1.0), 1.0) * m]))
             w.set_goal(self._goal, self._rcm)    # the offset stays the calibrated one set at reset
-        refused = a[3] > 0.0 and not self._fire()
+        refused = a3 > 0.0 and not self._fire()
         reward, terminated, fired, frame_new, burn = 0.0, False, False, False, None
         rows = []
         for _ in range(self.k):
             out = w.step()
             rows.append(out.asap)
             if out.frame_due and self.images:
-                self._frame = np.stack(w.render_pair())
+                self._frame = np.stack(w.render_pair())    # a new array: it goes to the policy uncopied
                 self._frame_stamp_ns = out.stamp_ns
                 frame_new = True
             for ev in out.laser_events:
@@ -290,6 +310,7 @@ class PhotocoagEnv(gym.Env):
 
         err = along_surface_um(self._targets_eye[idx])
         self._errors[idx] = err
+        self._burns_done += 1
         end = False
         if any(along_surface_um(c) <= r * 1e3 for c, r in zip(self._zones_eye, self.rig.zones_radius_mm)):
             self._end, end = "avoidance_zone", True
@@ -314,7 +335,12 @@ class PhotocoagEnv(gym.Env):
             "fire_refused": int(refused),
         }
         if self.images:
-            obs["images"] = self._frame.copy()
+            if frame_new:
+                obs["images"] = self._frame if not self.hold_frames else self._frame.copy()
+            elif self.hold_frames:
+                obs["images"] = self._frame.copy()
+            else:   # between frames: zeros, read-only, on a buffer of its own (no step shares one)
+                obs["images"] = np.broadcast_to(np.zeros(1, np.uint8), IMAGE_SHAPE)
             obs["frame_new"] = int(frame_new)
             obs["frame_time_s"] = np.array([max(self._frame_stamp_ns - self._t0_ns, 0) * 1e-9])
         return obs
@@ -325,7 +351,7 @@ class PhotocoagEnv(gym.Env):
         return {
             "time_s": t_s,
             "treat_time_s": 0.0 if self._last_burn_ns is None else (self._last_burn_ns - self._t0_ns) * 1e-9,
-            "burns_done": int(np.count_nonzero(self._errors >= 0.0)),
+            "burns_done": self._burns_done,
             "burn_errors_um": self._errors.copy(),
             "refusals": dict(self.refusals),
             "refused_fires": int(sum(self.refusals.values())),

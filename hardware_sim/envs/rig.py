@@ -10,7 +10,11 @@ what the software itself would know: estimates, never the simulator's truth. The
 """
 from __future__ import annotations
 
+import fcntl
+import hashlib
 import inspect
+import os
+import pickle
 import time
 from collections import deque
 from dataclasses import dataclass, field
@@ -223,4 +227,61 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
                        time.process_time() - cpu0)
 
 
-__all__ = ["prepare", "RigKnowledge", "PreparedRig", "session_config", "fidelities", "make_world", "neutral"]
+# what a calibrated rig depends on: the simulator, the vision and controller cores, the session's
+# programs and plan, and every config; a change to any of them makes a new cache key
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parents[1]
+_SOURCES = ("hardware_sim", "services/vision", "services/controller", "services/tracker", "orchestrator/motion.py",
+            "orchestrator/patterns.py", "configs")
+_FINGERPRINT: str | None = None
+
+
+def cache_dir(path: str | os.PathLike | None) -> Path | None:
+    """The rig cache directory: `path`, else $MICRON_RIG_CACHE, else none (calibrate in each process)."""
+    path = path if path is not None else os.environ.get("MICRON_RIG_CACHE") or None
+    return None if path is None else Path(path)
+
+
+def fingerprint() -> str:
+    """A hash of the sources and configs a rig's calibration comes from."""
+    global _FINGERPRINT
+    if _FINGERPRINT is None:
+        h = hashlib.sha256()
+        for name in _SOURCES:
+            top = ROOT / name
+            files = [top] if top.is_file() else sorted(top.rglob("*"))
+            for f in files:
+                if f.parent == HERE and f.name != "rig.py":    # the env's own modules make no rig
+                    continue
+                if f.is_file() and f.suffix in (".py", ".yaml", ".yml", ".json"):
+                    h.update(str(f.relative_to(ROOT)).encode() + b"\0" + f.read_bytes() + b"\0")
+        _FINGERPRINT = h.hexdigest()[:16]
+    return _FINGERPRINT
+
+
+def cached(directory: Path, key: tuple, build) -> PreparedRig:
+    """The rig of `key` from `directory`, or `build()` it and store it there. One process builds
+    while the others wait on the key's lock; the file appears whole (written aside, then renamed)."""
+    directory.mkdir(parents=True, exist_ok=True)
+    name = hashlib.sha256(repr((key, fingerprint())).encode()).hexdigest()[:24]
+    path = directory / f"rig-{key[0]}-s{key[1]}-{name}.pkl"
+    if path.exists():
+        with open(path, "rb") as f:
+            return pickle.load(f)
+    with open(directory / f".{path.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            if path.exists():           # built by the process this one waited for
+                with open(path, "rb") as f:
+                    return pickle.load(f)
+            rig = build()
+            tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+            with open(tmp, "wb") as f:
+                pickle.dump(rig, f, protocol=pickle.HIGHEST_PROTOCOL)
+            os.replace(tmp, path)
+            return rig
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+__all__ = ["prepare", "cached", "cache_dir", "fingerprint", "RigKnowledge", "PreparedRig", "session_config", "fidelities", "make_world", "neutral"]

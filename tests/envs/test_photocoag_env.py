@@ -176,3 +176,50 @@ def test_fire_into_an_avoidance_zone_is_refused():
     obs, r, term, trunc, info = env.step(np.array([0, 0, 0, 1], np.float32))
     assert obs["fire_refused"] == 1 and info["refusals"] == {"in_avoidance_zone": 1}
     assert not term and info["burns_done"] == 0
+
+
+def test_images_come_at_the_camera_rate_and_hold_frames_repeats_them():
+    env, held = make(images=True), make(images=True, hold_frames=True)
+    o, _ = env.reset(seed=4)
+    h, _ = held.reset(seed=4)
+    assert np.array_equal(o["images"], h["images"]) and o["images"].any()
+    new = 0
+    for _ in range(40):    # a frame every 33-34 ticks: at least one inside
+        o, *_ = env.step(np.zeros(4, np.float32))
+        h, *_ = held.step(np.zeros(4, np.float32))
+        assert o["frame_new"] == h["frame_new"] and o in env.observation_space
+        if o["frame_new"]:
+            new += 1
+            assert np.array_equal(o["images"], h["images"]) and o["images"].flags.writeable
+        else:          # between frames: read-only zeros; the held copy is the last frame
+            assert not o["images"].any() and not o["images"].flags.writeable and h["images"].any()
+    assert new == 1
+
+
+def test_rig_cache_on_disk_serves_other_processes(tmp_path, monkeypatch):
+    """A rig calibrated once is stored in the cache directory; an AsyncVectorEnv's workers load it
+    instead of calibrating (calibrating is made to fail in them) and step as the in-process env does."""
+    from hardware_sim.envs import photocoag, rig as rig_mod
+    make(rig_cache=str(tmp_path)).reset(seed=1)           # this process's rig, written to the cache
+    assert len(list(tmp_path.glob("rig-clamped-s1-*.pkl"))) == 1
+    sync = gym.make_vec("micron/Photocoag-v0", num_envs=2, vectorization_mode="sync", **KW)
+    acts = np.tile(wander(30, 3)[:, None, :], (1, 2, 1))
+    expect = [sync.reset(seed=[5, 6])[0]] + [sync.step(a)[0] for a in acts]
+    sync.close()
+    saved = dict(photocoag._CACHE)
+    photocoag._CACHE.clear()
+
+    def no_calibration(*args, **kwargs):
+        raise AssertionError("a worker calibrated instead of loading the cached rig")
+
+    monkeypatch.setattr(rig_mod, "prepare", no_calibration)   # inherited by the forked workers
+    try:
+        envs = gym.make_vec("micron/Photocoag-v0", num_envs=2, vectorization_mode="async",
+                            vector_kwargs={"context": "fork"}, rig_cache=str(tmp_path), **KW)
+        got = [envs.reset(seed=[5, 6])[0]] + [envs.step(a)[0] for a in acts]
+        envs.close()
+    finally:
+        photocoag._CACHE.update(saved)
+    for x, y in zip(expect, got):
+        assert gym.utils.env_checker.data_equivalence(x, y, exact=True)
+    assert not np.array_equal(got[-1]["asap"][0], got[-1]["asap"][1])
