@@ -203,7 +203,8 @@ class PhotocoagEnv(gym.Env):
     def step(self, action):
         if self.world is None:
             raise RuntimeError("call reset() before step()")
-        a0, a1, a2, a3 = np.asarray(action, dtype=np.float64).reshape(4).tolist()
+        a0, a1, a2, a3 = (action if type(action) is np.ndarray and action.shape == (4,)
+                          else np.asarray(action, dtype=np.float64).reshape(4)).tolist()
         if not (math.isfinite(a0) and math.isfinite(a1) and math.isfinite(a2) and math.isfinite(a3)):
             raise ValueError(f"action must be finite, got {action!r}")
         w = self.world
@@ -241,10 +242,10 @@ class PhotocoagEnv(gym.Env):
         truncated = not terminated and t_s >= self.time_limit_s - 1e-12
         if truncated:
             self._end = "time_limit"
-        info = self._info()
+        info = self._info(t_s)
         if burn is not None:
             info["burn"] = {"target_index": burn["target_index"], "error_um": burn["error_um"]}
-        return self._obs(fired, frame_new, refused), float(reward), bool(terminated), bool(truncated), info
+        return self._obs(fired, frame_new, refused, t_s), float(reward), bool(terminated), bool(truncated), info
 
     def _in_workspace(self, goal: np.ndarray) -> np.ndarray:
         c, u = self._ws_centre, self._ws_axis
@@ -320,14 +321,14 @@ class PhotocoagEnv(gym.Env):
         return {"target_index": idx, "error_um": err, "end": end}
 
     # ------------------------------------------------------------------ views
-    def _obs(self, fired: bool, frame_new: bool, refused: bool = False) -> dict:
+    def _obs(self, fired: bool, frame_new: bool, refused: bool = False, t_s: float | None = None) -> dict:
         rows = self._recent
         if len(rows) < self.k:   # only at a reset with fewer samples than a step holds
             rows = [rows[0]] * (self.k - len(rows)) + rows
         idx = min(self._idx, self.n_targets - 1)
         obs = {
             "asap": _asap_rows(rows),
-            "time_s": np.array([(self.world.stamp_ns - self._t0_ns) * 1e-9]),
+            "time_s": np.array([(self.world.stamp_ns - self._t0_ns) * 1e-9 if t_s is None else t_s]),
             "goal_mm": self._goal.copy(),
             "target_uv_mm": self.rig.targets_uv_mm[idx].copy(),
             "target_index": int(self._idx),
@@ -345,9 +346,9 @@ class PhotocoagEnv(gym.Env):
             obs["frame_time_s"] = np.array([max(self._frame_stamp_ns - self._t0_ns, 0) * 1e-9])
         return obs
 
-    def _info(self) -> dict:
-        w = self.world
-        t_s = (w.stamp_ns - self._t0_ns) * 1e-9
+    def _info(self, t_s: float | None = None) -> dict:
+        if t_s is None:
+            t_s = (self.world.stamp_ns - self._t0_ns) * 1e-9
         return {
             "time_s": t_s,
             "treat_time_s": 0.0 if self._last_burn_ns is None else (self._last_burn_ns - self._t0_ns) * 1e-9,
