@@ -71,12 +71,14 @@ services:
   - name: recorder
     entry: services.recorder.node:main
     command: [micron, service, recorder]
-    doc: every key of the namespace into MCAP
-    subscribes: ["**"]
+    doc: every key of the namespace but simulator truth into MCAP (truth is scoring's, which keeps its own truth.mcap)
+    # every key prefix of the rig but sim/truth (the router refuses a graph where the recorder could hear it)
+    subscribes: [device/**, vision/**, tracker/**, controller/**, session/**, scoring/**, sim/cmd/**,
+                 "*/heartbeat", "*/status"]
   - name: scoring
     entry: services.scoring.node:main
     command: [micron, service, scoring]
-    doc: scores a session against simulator truth and the post-operative image (the only reader of sim/truth besides the recorder)
+    doc: scores a session against simulator truth and the post-operative image (the only reader of sim/truth; keeps what it read in <run>/truth.mcap)
     publishes: [sim/cmd/postop, scoring/result]
     subscribes: [sim/truth/state, sim/truth/burn, sim/truth/postop, session/plan, session/state]
   - name: web

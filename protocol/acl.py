@@ -48,8 +48,8 @@ ONLY_WRITERS = (
     ("sim/cmd/reset", {"orchestrator"}),
     ("session/cmd", {"web", "cli"}),
 )
-# The recorder keeps truth in the session's file: scoring's offline checks (beam, tracker) read it there.
-ONLY_READERS = (("sim/truth/**", {"scoring", "recorder"}),)
+# Truth is scoring's alone, not even the recorder's: scoring keeps what it read in the run's truth.mcap.
+ONLY_READERS = (("sim/truth/**", {"scoring"}),)
 READ_ONLY = ("monitor", "foxglove", "recorder", "ros2")   # write nothing in the namespace but their own status
 ALL_MESSAGES = ("put", "delete", "declare_subscriber", "declare_queryable", "query", "reply", "liveliness_token",
                 "declare_liveliness_subscriber", "liveliness_query")

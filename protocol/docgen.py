@@ -13,7 +13,7 @@ OUT = Path(__file__).resolve().parent.parent / "docs" / "protocol.md"
 
 
 def _who(g: graph.Graph, spec: K.KeySpec) -> tuple[str, str]:
-    """(writers, readers) of a key, from the graph; `**` subscribers (recorder, replay) are summed up."""
+    """(writers, readers) of a key, from the graph; a `**` subscriber is listed last."""
     if spec.kind == "query":
         return ", ".join(g.who("queries", spec.rel)) + " (query)", ", ".join(g.who("serves", spec.rel)) + " (queryable)"
     if spec.kind == "liveliness":
@@ -55,7 +55,7 @@ def _permissions() -> list[str]:
            "(`micron router`) denies by default and allows exactly this, generated from the graph; a graph that",
            "breaks the rig's rules (only the device writes its outputs and truth, only the controller the goal",
            "and fire keys, only the orchestrator the permit, session state and plan, only `web` and `cli`",
-           "`session/cmd`, only `scoring` and the recorder read `sim/truth/**`, monitors write nothing but",
+           "`session/cmd`, only `scoring` reads `sim/truth/**` (not even the recorder), monitors write nothing but",
            "their own status) is refused when the router starts. `replay` has no identity: a secured router",
            "refuses it. Every identity also learns where subscribers and queryables are.", "",
            "| identity | may | keys |", "|---|---|---|"]
@@ -81,7 +81,9 @@ def render() -> str:
         "  positions are millimetres in the ASAP frame; rotations are quaternions `(x, y, z, w)`.",
         "- Receivers validate types, shapes, finiteness and version; a malformed sample is rejected with its",
         "  key and reason, counted in `<service>/status` and `<service>/heartbeat.rejected`, and dropped.",
-        "- `sim/truth/**` is simulator ground truth: only scoring and tests read it; no service subscribes.",
+        "- `sim/truth/**` is simulator ground truth: only scoring (and tests) read it; no other service, the",
+        "  recorder included, subscribes. Scoring keeps what it read in the run folder's `truth.mcap` (the",
+        "  recorder's format), which the offline checks read beside `session.mcap`.",
         "",
         "## Encoding, field by field",
         "- Every field a message lists below is present on the wire: a sample missing one is rejected (there",

@@ -80,10 +80,15 @@ class Node:
             raise graph.GraphError(f"{self.name} declares {kind} {rel!r}, which {graph.GRAPH_FILE.name} does not "
                                    f"list for it (its {kind}: {', '.join(getattr(self.decl, kind)) or 'none'})")
 
+    def check_truth(self, rel: str) -> None:
+        """Refuse a subscription that would hear simulator truth (any expression that meets a truth
+        key, `**` included) unless this node is scoring's (allow_truth)."""
+        if graph.intersects(rel, f"{K.TRUTH_PREFIX}/**") and not getattr(self, "allow_truth", False):
+            raise PermissionError(f"{self.name}: services may not subscribe to simulator truth ({rel})")
+
     def subscribe(self, rel: str, handler: Handler, cls: type[Message] | None = None) -> None:
         """Decode samples on `rel` as `cls` (default: the key table's class) and queue them."""
-        if K.is_truth(rel) and not getattr(self, "allow_truth", False):
-            raise PermissionError(f"{self.name}: services may not subscribe to simulator truth ({rel})")
+        self.check_truth(rel)
         self.check("subscribes", rel)
         full = self.key(rel)
         cls = cls or K.spec_for(rel, self.ns).msg
@@ -130,6 +135,7 @@ class Node:
     def subscribe_raw(self, rel: str, callback: Callable[[zenoh.Sample], None], *, keep: bool = True) -> zenoh.Subscriber:
         """Undecoded samples on zenoh's thread, for a node that handles payloads itself (the recorder, the
         bridges). With keep=False the caller undeclares it (a subscription held only while watched)."""
+        self.check_truth(rel)
         self.check("subscribes", rel)
         sub = self.session.declare_subscriber(self.key(rel), callback)
         if keep:

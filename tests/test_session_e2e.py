@@ -35,8 +35,14 @@ def test_short_session_end_to_end_is_deterministic(tmp_path):
     assert abs(result["image_summary"]["mean_um"] - s["mean_um"]) < 15
     assert all(t["error_um"] is not None for t in result["targets"])
     assert "burnt 4/4" in stdout and "mean" in stdout
-    for name in ("calibration.json", "session.mcap", "postop.png", "result.json"):
+    for name in ("calibration.json", "session.mcap", "truth.mcap", "postop.png", "result.json"):
         assert (out / name).exists(), name
+    # the recorder never hears truth; scoring keeps what it read, burns included, in truth.mcap
+    from services.recorder import reading
+    assert not [t for t in reading.counts(out / "session.mcap") if "/sim/truth/" in t]
+    truth = reading.counts(out / "truth.mcap")
+    assert set(truth) == {f"micron/rig0/sim/truth/{k}" for k in ("state", "burn", "postop")}, truth
+    assert truth["micron/rig0/sim/truth/burn"] == 4 and truth["micron/rig0/sim/truth/state"] > 100, truth
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["reprojection_after_px"] < cal["reprojection_before_px"]
     # lockstep: the same seed gives the same session, bit for bit

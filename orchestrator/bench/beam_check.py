@@ -26,7 +26,8 @@ def beam_errors_um(path: str | Path) -> dict[str, np.ndarray]:
     want = {"vision/result": m.VisionResult, "sim/truth/state": m.SimTruth,
             "vision/calibration": m.Calibration, "vision/surface": m.Surface}
     results, truths, cal_ns, surf_ns = [], {}, [], []
-    for rec in reading.messages(path, topics=lambda t: any(t.endswith(k) for k in want)):
+    # truth is in scoring's truth.mcap beside the recording (the recorder never hears it)
+    for rec in reading.run_messages(path, topics=lambda t: any(t.endswith(k) for k in want)):
         rel = next(k for k in want if rec.topic.endswith(k))
         if rel == "vision/result":
             results.append((rec.log_time_ns, protocol.decode(rec.data, m.VisionResult, rec.topic)))
@@ -39,6 +40,9 @@ def beam_errors_um(path: str | Path) -> dict[str, np.ndarray]:
             surf_ns.append(rec.log_time_ns)
     if not cal_ns or not surf_ns:
         raise SystemExit(f"{path}: no calibration or no surface in the recording")
+    if not truths:
+        raise SystemExit(f"{path}: no simulator truth beside the recording ({reading.truth_file(path).name}, "
+                         f"kept by the scoring service)")
     # the first calibration is the scan's; the first surface comes with the refined matrices
     # (published just before it); both may be republished later
     sweep_from, first_surf = min(cal_ns), min(surf_ns)

@@ -1,7 +1,7 @@
 """Tracker accuracy against the simulated eye's true pose.
 
     python -m orchestrator.bench.tracker_check --seed 1 --duration-s 30       # offline: simulator + tracker core
-    python -m orchestrator.bench.tracker_check --session runs/<dir>           # a session's recording (session.mcap)
+    python -m orchestrator.bench.tracker_check --session runs/<dir>           # a session's run folder
 
 Offline: the phantom world runs with the hand holding the probe near neutral (tremor and drift), the
 laser firing every `--fire-every-s` (so there are flashes and burns), and the tracker core sees every
@@ -9,8 +9,8 @@ left frame. The geometry is the true cameras and a plane fitted to the sphere ar
 (the vision service's job in a session). A plan is made `--plan-at-s` in, with the paper's 32
 targets on that plane.
 
-Session: the recorder's file of a real session holds the tracker's published poses, the truth at
-every trigger and the plan; nothing is re-run.
+Session: the recorder's file of a real session holds the tracker's published poses and the plan,
+scoring's truth.mcap beside it the truth at every trigger; nothing is re-run.
 
 Figures (printed):
 - 2D: the tracker's motion of the left image since the plan, TR_2d^k (TR_2d^plan)^-1, against the
@@ -200,7 +200,8 @@ def session(run_dir: Path, scenario: str = "phantom") -> dict:
     path = run_dir / "session.mcap" if run_dir.is_dir() else run_dir
     want = {"tracker/pose": m.TrackerPose, "sim/truth/state": m.SimTruth, "session/plan": m.Plan}
     poses, truths, plan = {}, {}, None
-    for rec in reading.messages(path, topics=lambda t: any(t.endswith(k) for k in want)):
+    # truth is in scoring's truth.mcap beside the recording (the recorder never hears it)
+    for rec in reading.run_messages(path, topics=lambda t: any(t.endswith(k) for k in want)):
         rel = next(k for k in want if rec.topic.endswith(k))
         msg = protocol.decode(rec.data, want[rel], rec.topic)
         if rel == "tracker/pose":
@@ -211,6 +212,9 @@ def session(run_dir: Path, scenario: str = "phantom") -> dict:
             plan = msg  # the last plan of the file
     if plan is None:
         raise SystemExit(f"{path}: no session/plan in the recording")
+    if not truths:
+        raise SystemExit(f"{path}: no simulator truth beside the recording ({reading.truth_file(path).name}, "
+                         "kept by the scoring service)")
     p = sim_params(load_scenario(scenario))
     radius = p.eye.sphere_radius_mm
     centre = np.asarray(p.eye.origin_mm, float) + np.array([0.0, 0.0, radius])  # the sphere at rest

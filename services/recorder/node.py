@@ -1,10 +1,13 @@
-"""Recorder node: every key of the namespace (or a chosen set) into MCAP, per session or into one file.
+"""Recorder node: every key of the namespace but simulator truth (or a chosen set) into MCAP, per
+session or into one file.
 
     micron service recorder                      a file per session: <out_dir>/session.mcap
     micron service recorder --out run.mcap       everything from now until SIGTERM / Ctrl-C
 
-The subscription is raw (`<ns>/**`): samples are not decoded, only queued with their receive time
-(wall clock, taken on the zenoh thread) and written as they came. Only `session/state` is decoded, to
+The subscriptions are raw, one per expression the graph lists for the recorder (configs/services.yaml:
+every key prefix of the rig but simulator truth, which only scoring reads; a key two of them match is
+taken from the first only): samples are not decoded, only queued with their receive time (wall
+clock, taken on the zenoh thread) and written as they came. Only `session/state` is decoded, to
 open and close session files. Keys the filter refuses are dropped on the zenoh thread, before the
 queue. Environment (for `micron up` / compose): MICRON_RECORD_OUT, MICRON_RECORD_KEYS and
 MICRON_RECORD_EXCLUDE (comma-separated key expressions), MICRON_RECORD_SKIP_LIVENESS=1,
@@ -23,6 +26,7 @@ import time
 
 import zenoh
 
+from protocol.graph import includes
 from services.node import Node, serve
 from services.recorder.frames import DEFAULT_FORMAT, FORMATS
 from services.recorder.mcap_writer import COMPRESSIONS, DEFAULT_CHUNK_SIZE
@@ -42,6 +46,26 @@ class RawSample:
 
 def _env_list(name: str) -> list[str]:
     return [e.strip() for e in os.environ.get(name, "").split(",") if e.strip()]
+
+
+def owned_by(index: int, exprs: tuple[str, ...], ns: str, callback):
+    """The callback of subscription `index`, passing on only the keys no earlier expression matches
+    (`device/status` meets both `device/**` and `*/status`: one sample, one record)."""
+    prefix = f"{ns}/"
+    owner: dict[str, int] = {}
+
+    def on_sample(sample: zenoh.Sample) -> None:
+        k = str(sample.key_expr)
+        first = owner.get(k)
+        if first is None:
+            if len(owner) > 4096:   # a flood of made-up keys must not grow it without end
+                owner.clear()
+            rel = k[len(prefix):] if k.startswith(prefix) else k
+            first = owner[k] = next((i for i, e in enumerate(exprs) if includes(e, rel)), index)
+        if first == index:
+            callback(sample)
+
+    return on_sample
 
 
 def parse(argv: list[str]) -> argparse.Namespace:
@@ -114,7 +138,10 @@ def main(argv: list[str]) -> int:
             return
         node.inbox.put((k, RawSample(k, sample.payload.to_bytes(), recv_ns), handle))
 
-    node.subscribe_raw("**", on_sample)
+    # every key of the graph but simulator truth (scoring's alone: it keeps truth.mcap itself)
+    exprs = node.decl.subscribes
+    for i, rel in enumerate(exprs):
+        node.subscribe_raw(rel, owned_by(i, exprs, node.ns, on_sample))
 
     def on_idle() -> None:
         core.tick()

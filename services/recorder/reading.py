@@ -7,6 +7,7 @@ replay driver all see.
 """
 from __future__ import annotations
 
+import heapq
 import inspect
 import io
 import os
@@ -160,6 +161,31 @@ def messages(path: str | os.PathLike, topics: TopicFilter | None = None, log_tim
                                  msg.data, msg.sequence)
                 return
     yield from _stream_messages(StreamScan(path), topics, start_ns)
+
+
+TRUTH_FILE = "truth.mcap"
+
+
+def truth_file(session_file: str | os.PathLike) -> Path:
+    """Where scoring kept the truth of the session recorded in `session_file`: `truth.mcap` beside
+    `session.mcap` (`truth-N.mcap` beside `session-N.mcap`)."""
+    p = Path(session_file)
+    stem = p.stem
+    suffix = stem[len("session"):] if stem.startswith("session") else ""
+    return p.with_name(f"truth{suffix}.mcap")
+
+
+def run_messages(path: str | os.PathLike, topics: TopicFilter | None = None) -> Iterator[Record]:
+    """A run's messages with the simulator truth scoring kept, merged in log-time order: `path` is a
+    run folder (its session.mcap) or a recording; its truth file is read when there is one (the
+    recorder never hears truth: only scoring does)."""
+    path = Path(path)
+    session = path / "session.mcap" if path.is_dir() else path
+    truth = truth_file(session)
+    streams = [messages(session, topics)]
+    if truth.exists() and truth != session:
+        streams.append(messages(truth, topics))
+    yield from heapq.merge(*streams, key=lambda r: r.log_time_ns)
 
 
 def _stream_messages(scan: StreamScan, topics: TopicFilter | None, start_ns: int | None) -> Iterator[Record]:

@@ -4,9 +4,10 @@ Two modes:
 - fixed file (`out`): everything the filter lets through, from the start until closed;
 - sessions (default): a file opens when `session/state` shows a session running (the phase leaves
   `idle`, normally for `calibrate`) and closes when the phase becomes `done` or `aborted` (or `idle`
-  again). The file is `<out_dir>/session.mcap`; a file already there is never overwritten (the next
-  free `session-N.mcap` is used, e.g. after a recorder restart mid-session). The state message that
-  opens a file is its first message, the one that closes it its last.
+  again). The file is `<out_dir>/session.mcap` (or `file_name`); a file already there is never
+  overwritten (the next free `session-N.mcap` is used, e.g. after a recorder restart mid-session).
+  The state message that opens a file is its first message, the one that closes it its last.
+  With `default_dir=None` a session without an `out_dir` is not recorded.
 """
 from __future__ import annotations
 
@@ -46,17 +47,18 @@ class Recorder:
     def __init__(self, ns: str, out: str | Path | None = None, include: Iterable[str] | None = None,
                  exclude: Iterable[str] | None = None, skip_liveness: bool = False,
                  chunk_size: int = DEFAULT_CHUNK_SIZE, compression: str = "zstd",
-                 flush_interval_s: float | None = 1.0, default_dir: str | Path = "runs",
+                 flush_interval_s: float | None = 1.0, default_dir: str | Path | None = "runs",
                  on_reject: Callable[[str, Exception], None] | None = None, frames: str = fr.DEFAULT_FORMAT,
                  encoder_workers: int = 2, on_write_error: Callable[[str], None] | None = None,
-                 fail_when: str | Path | None = None):
+                 fail_when: str | Path | None = None, file_name: str = SESSION_FILE):
         self.ns = ns.strip("/")
+        self.file_name = file_name
         self.state_key = f"{self.ns}/{STATE_KEY}"
         self.out = Path(out) if out else None
         excluded = list(exclude or []) + (list(LIVENESS_KEYS) if skip_liveness else [])
         self.filter = KeyFilter(include=include, exclude=excluded, ns=self.ns)
         self.chunk_size, self.compression, self.flush_interval_s = chunk_size, compression, flush_interval_s
-        self.default_dir = Path(default_dir)
+        self.default_dir = Path(default_dir) if default_dir is not None else None
         self.on_reject = on_reject or (lambda key, exc: log.warning("%s", exc))
         self.rec: SessionRecorder | None = None
         if frames not in fr.FORMATS:
@@ -116,9 +118,11 @@ class Recorder:
         log.info("recorder: closed %s (%d messages, %.1f MB of payload, %.1f MB on disk)", rec.path,
                  rec.stats.messages, rec.stats.bytes / 1e6, rec.size_bytes / 1e6)
 
-    def _session_dir(self, out_dir: str) -> Path:
+    def _session_dir(self, out_dir: str) -> Path | None:
         if out_dir:
             return Path(out_dir)
+        if self.default_dir is None:   # only into the orchestrator's folders (scoring's truth file)
+            return None
         # no directory from the orchestrator: still record, somewhere predictable
         return self.default_dir / f"session-{dt.datetime.now(dt.timezone.utc):%Y%m%dT%H%M%SZ}"
 
@@ -142,7 +146,7 @@ class Recorder:
         self._close()  # a new session while one was open: the old one ends here
         self.session_dir = self._session_dir(st.out_dir)
         self._open_session = (st.scenario, st.seed)
-        return True, False
+        return self.session_dir is not None, False
 
     # ------------------------------------------------------------ samples
     def wants(self, key: str) -> bool:
@@ -157,7 +161,7 @@ class Recorder:
         if open_first:
             scenario, seed = self._open_session
             try:
-                self._open(free_path(self.session_dir), {"scenario": scenario, "seed": str(seed),
+                self._open(free_path(self.session_dir, self.file_name), {"scenario": scenario, "seed": str(seed),
                                                          "out_dir": str(self.session_dir)})
                 self.failed_dir = None
             except OSError as exc:

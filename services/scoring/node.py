@@ -1,22 +1,41 @@
 """Scoring node: a session's errors from simulator truth and from the post-operative image.
 
-The one service that reads `sim/truth/**` (with the recorder, which only stores it): it exists only
-beside a simulator, and nothing it publishes feeds back into the control loop.
+The one service that reads `sim/truth/**`: it exists only beside a simulator, and nothing it
+publishes feeds back into the control loop. The recorder does not hear truth, so scoring keeps what
+it read in the session's folder: `<out_dir>/truth.mcap` (the samples as received, in the recorder's
+format), beside the recorder's session.mcap, score.json and postop.png. Offline checks that compare
+an estimate with truth (orchestrator/bench: beam_check, tracker_check) read the two files together
+(services/recorder/reading.run_messages).
 """
 from __future__ import annotations
 
 import json
 import logging
+import time
 from collections import deque
 from pathlib import Path
 
 import numpy as np
+import zenoh
 
+import protocol
 from protocol import messages as m
+from protocol.codec import DecodeError
 from services.node import Node, serve
+from services.recorder.service import Recorder
 from services.scoring import core
 
+TRUTH_FILE = "truth.mcap"
+
 log = logging.getLogger("micron.scoring")
+
+
+class TruthSample:
+    """A truth sample as received (kept for truth.mcap) and decoded (for the score)."""
+    __slots__ = ("key", "payload", "recv_ns", "msg")
+
+    def __init__(self, key: str, payload: bytes, recv_ns: int, msg):
+        self.key, self.payload, self.recv_ns, self.msg = key, payload, recv_ns, msg
 
 
 class ScoringNode:
@@ -27,12 +46,36 @@ class ScoringNode:
         self.session = core.SessionScore()
         self.out_dir = ""
         self.requested = -1
+        # truth goes into a file only inside the orchestrator's folder of a session, never elsewhere
+        self.truth_file = Recorder(node.ns, include=["sim/truth/**"], frames="raw", default_dir=None,
+                                   file_name=TRUTH_FILE, on_reject=node.reject)
         node.allow_truth = True
-        node.subscribe("sim/truth/state", lambda t: self.truth.append((t.stamp_ns, t.eye_T)))
-        node.subscribe("sim/truth/burn", self.on_burn)
-        node.subscribe("sim/truth/postop", self.on_postop)
+        self.subscribe_truth("sim/truth/state", m.SimTruth, lambda t: self.truth.append((t.stamp_ns, t.eye_T)))
+        self.subscribe_truth("sim/truth/burn", m.SimBurn, self.on_burn)
+        self.subscribe_truth("sim/truth/postop", m.SimPostop, self.on_postop)
         node.subscribe("session/plan", self.on_plan)
         node.subscribe("session/state", self.on_state)
+
+    def subscribe_truth(self, rel: str, cls, handler) -> None:
+        """Decoded for the score and kept as received for truth.mcap (a malformed sample is rejected and
+        counted like any other, and not kept)."""
+        node = self.node
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            recv_ns = time.time_ns()
+            k, payload = str(sample.key_expr), sample.payload.to_bytes()
+            try:
+                msg = protocol.decode(payload, cls, k)
+            except DecodeError as exc:
+                node.reject(k, exc)
+                return
+            node.inbox.put((k, TruthSample(k, payload, recv_ns, msg), lambda ts: self.on_truth(ts, handler)))
+
+        node.subscribe_raw(rel, on_sample)
+
+    def on_truth(self, ts: TruthSample, handler) -> None:
+        self.truth_file.on_sample(ts.key, ts.payload, ts.recv_ns)
+        handler(ts.msg)
 
     def eye_T_at(self, stamp_ns: int) -> np.ndarray:
         best = None
@@ -55,6 +98,8 @@ class ScoringNode:
 
     def on_state(self, st: m.SessionState) -> None:
         self.out_dir = st.out_dir
+        # opens truth.mcap as a session starts, closes it as it ends (the state itself is not kept)
+        self.truth_file.on_sample(self.node.key("session/state"), st.encode(), time.time_ns())
         if st.phase == "report" and self.plan is not None and self.requested != self.plan.plan_id:
             self.requested = self.plan.plan_id
             self.node.publish("sim/cmd/postop", m.SimPostopRequest(request_id=self.plan.plan_id))
@@ -85,5 +130,12 @@ class ScoringNode:
 
 def main(argv: list[str]) -> int:
     node = Node("scoring")
-    ScoringNode(node)
-    return serve(node, lambda n: n.run())
+    scoring = ScoringNode(node)
+
+    def body(n: Node) -> None:
+        try:
+            n.run(on_idle=scoring.truth_file.tick)
+        finally:
+            scoring.truth_file.close()
+
+    return serve(node, body)

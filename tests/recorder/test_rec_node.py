@@ -43,7 +43,8 @@ def test_a_file_per_session(without_acl, endpoint, launch, tmp_path):
         for i in range(200):
             put("device/asap/pose", pose(i * 1_000_000, i))
         put("vision/heartbeat", heartbeat())                      # liveness skipped by configuration
-        put("odd/key", b"\xc1raw")                                # recorded as it came
+        put("device/odd/key", b"\xc1raw")                         # recorded as it came
+        put("sim/truth/burn", b"\xc1truth")                       # truth is scoring's: never heard
         put("session/state", state("treat", str(out_dir)))
         put("session/state", state("done", str(out_dir)))
         time.sleep(0.3)
@@ -58,7 +59,8 @@ def test_a_file_per_session(without_acl, endpoint, launch, tmp_path):
     seqs = [protocol.decode(r.data, m.AsapPose).seq for r in recs if r.topic == key("device/asap/pose")]
     assert seqs == list(range(200))
     assert key("vision/heartbeat") not in topics and key("recorder/heartbeat") not in topics
-    assert [r.data for r in recs if r.topic == key("odd/key")] == [b"\xc1raw"]
+    assert [r.data for r in recs if r.topic == key("device/odd/key")] == [b"\xc1raw"]
+    assert not [t for t in topics if "/sim/truth/" in t]
     poses = [r for r in recs if r.topic == key("device/asap/pose")]
     assert [r.publish_time_ns for r in poses] == [i * 1_000_000 for i in range(200)]   # the device stamps
     assert all(abs(r.log_time_ns - time.time_ns()) < 60e9 for r in poses)           # receive time, wall clock
@@ -74,6 +76,7 @@ def test_out_file_until_sigterm(without_acl, endpoint, launch, tmp_path):
                                    lambda x: stats.update(msgpack.unpackb(x.payload.to_bytes())["stats"]))
         for i in range(300):
             s.put(key("device/asap/pose"), pose(i * 1_000_000, i).encode())
+        s.put(key("vision/status"), b"\xc1once")   # meets two of its subscriptions (vision/**, */status)
         deadline = time.monotonic() + 10
         while stats.get("messages", 0) < 300 and time.monotonic() < deadline:
             time.sleep(0.1)
@@ -84,6 +87,7 @@ def test_out_file_until_sigterm(without_acl, endpoint, launch, tmp_path):
     got = reading.info(out)
     assert got.complete
     assert got.channels[key("device/asap/pose")].messages == 300
+    assert got.channels[key("vision/status")].messages == 1   # one sample, one record
     assert key("recorder/heartbeat") in got.channels    # every key by default, its own liveness too
 
 

@@ -30,6 +30,7 @@ def test_access_control_is_default_deny_and_per_identity():
     ("web", "publishes", "device/cmd/laser", "web publishes device/cmd/laser"),
     ("vision", "publishes", "sim/truth/burn", "vision publishes sim/truth/**"),
     ("controller", "subscribes", "sim/truth/**", "controller subscribes to sim/truth/**"),
+    ("recorder", "subscribes", "**", "recorder subscribes to sim/truth/**"),   # truth is scoring's alone
     ("monitor", "publishes", "session/cmd", "monitor publishes session/cmd"),
     ("orchestrator", "publishes", "device/cmd/laser", "orchestrator publishes device/cmd/laser"),
 ])

@@ -166,14 +166,16 @@ def test_forged_truth_never_reaches_scoring(endpoint, launch):
             s.put(f"{NS}/sim/truth/burn", burn)
             assert wait_for(lambda: scoring.got["sim/truth/burn"])
         assert scoring.got["sim/truth/burn"] == [burn]
-        with zconfig.open_client(endpoint, "vision") as spy:   # and no other identity may even listen
-            heard = []
-            spy.declare_subscriber(f"{NS}/sim/truth/**", lambda s: heard.append(1))
-            with zconfig.open_client(endpoint, "device") as dev:
-                settle(0.3)
-                dev.put(f"{NS}/sim/truth/burn", burn)
-                settle(0.3)
-            assert heard == []
+        for ident in ("vision", "recorder"):   # and no other identity may even listen, the recorder included
+            with zconfig.open_client(endpoint, ident) as spy:
+                heard = []
+                spy.declare_subscriber(f"{NS}/sim/truth/**", lambda s: heard.append(1))
+                spy.declare_subscriber(f"{NS}/**", lambda s: heard.append(1))
+                with zconfig.open_client(endpoint, "device") as dev:
+                    settle(0.3)
+                    dev.put(f"{NS}/sim/truth/burn", burn)
+                    settle(0.3)
+                assert heard == [], ident
     finally:
         scoring.close()
 
