@@ -1,13 +1,24 @@
 """What security costs the lockstep: put-and-wait-for-answer round trips through a real router,
 unsecured against secured (usernames + access control on loopback TCP, the same over mutual TLS, and
-that with the router counting refusals).
+that with the router counting refusals); and what it costs a whole session.
 
-    python -m orchestrator.bench.security_bench [--rounds 6] [--trips 1500]
+    python -m orchestrator.bench.security_bench [--rounds 10] [--trips 1000] [--modes off,acl+tls]
+    python -m orchestrator.bench.security_bench --sessions 10 [--scenario handheld]
 
-The device's identity puts `device/asap/pose` (200 B); a second process, the controller's identity,
-answers each with `device/cmd/goal`; the device waits for the answer before the next put, as the
-lockstep does. Each round runs every mode once, in an order that alternates, on a fresh router, so
-that a machine shared with others loads every mode alike; the figure is the median over all trips.
+Round trips: the device's identity puts `device/asap/pose` (200 B); a second process, the
+controller's identity, answers each with `device/cmd/goal`; the device waits for the answer before
+the next put, as the lockstep does. Each round starts a fresh router, responder and client per
+mode, all at once, and alternates blocks of `--block` trips between the modes, so that a machine
+shared with others loads every mode alike. Printed: the median over all trips per mode, and per
+round the ratio of each mode's median to that round's `off` (median, spread and worst over the
+rounds).
+
+Sessions: `micron session --scenario handheld --threshold-um 100` (what `make run` runs) in pairs,
+MICRON_SECURITY=off against the default (passwords and access control on), the order alternating
+(off/on, on/off, ...). Per pair: the wall times and their ratio, the burns and mean error of each
+(the lockstep makes a seed's session the same in both), and the device's mean lockstep wait per
+round trip inside the session (its `lockstep_wait_s` / `lockstep_waits`, from the recording).
+Sessions use MICRON_ZENOH_CONNECT (default the local endpoint) and write into --out.
 """
 from __future__ import annotations
 
@@ -61,72 +72,189 @@ def _wait_port(port: int, timeout_s: float) -> bool:
     return False
 
 
-def run_mode(mode: str, trips: int) -> list[float]:
-    from services import zconfig
-    proto, security, audit = MODES[mode]
-    port = _free_port()
-    endpoint = f"{proto}/127.0.0.1:{port}"
-    env = _env(security, audit)
-    router = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "router", "--listen", endpoint], env=env,
-                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    responder = None
-    try:
-        if not _wait_port(port, 30):
-            raise RuntimeError(f"{mode}: the router did not listen")
-        responder = subprocess.Popen([sys.executable, "-m", "orchestrator.bench.security_bench", "--respond", endpoint],
-                                     env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
-        assert responder.stdout.readline().strip() == "ready"
-        old = os.environ.get("MICRON_SECURITY")
-        os.environ["MICRON_SECURITY"] = security
+class Rig:
+    """A router in one mode, the controller's responder and the device's client: `trip()` is one
+    put-and-wait-for-the-answer, in microseconds."""
+
+    def __init__(self, mode: str):
+        from services import zconfig
+        proto, security, audit = MODES[mode]
+        self.mode = mode
+        port = _free_port()
+        endpoint = f"{proto}/127.0.0.1:{port}"
+        env = _env(security, audit)
+        self.router = subprocess.Popen([sys.executable, "-m", "orchestrator.cli", "router", "--listen", endpoint],
+                                       env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        self.responder = None
+        self.session = None
         try:
-            s = zconfig.open_client(endpoint, "device")
-        finally:
-            os.environ["MICRON_SECURITY"] = old or "on"
-        got = threading.Event()
-        sub = s.declare_subscriber(K.key("device/cmd/goal"), lambda _: got.set())
-        pub = s.declare_publisher(K.key("device/asap/pose"))
+            if not _wait_port(port, 30):
+                raise RuntimeError(f"{mode}: the router did not listen")
+            self.responder = subprocess.Popen(
+                [sys.executable, "-m", "orchestrator.bench.security_bench", "--respond", endpoint],
+                env=env, stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True)
+            assert self.responder.stdout.readline().strip() == "ready"
+            old = os.environ.get("MICRON_SECURITY")
+            os.environ["MICRON_SECURITY"] = security
+            try:
+                self.session = zconfig.open_client(endpoint, "device")
+            finally:
+                os.environ["MICRON_SECURITY"] = old or "on"
+            self.got = threading.Event()
+            self.sub = self.session.declare_subscriber(K.key("device/cmd/goal"), lambda _: self.got.set())
+            self.pub = self.session.declare_publisher(K.key("device/asap/pose"))
+        except BaseException:
+            self.close()
+            raise
+
+    def trip(self) -> float:
+        self.got.clear()
+        t0 = time.perf_counter_ns()
+        self.pub.put(PAYLOAD)
+        if not self.got.wait(2.0):
+            raise RuntimeError(f"{self.mode}: no answer")
+        return (time.perf_counter_ns() - t0) / 1e3
+
+    def close(self) -> None:
+        if self.session is not None:
+            self.sub.undeclare()
+            self.pub.undeclare()
+            self.session.close()
+        if self.responder is not None:
+            self.responder.stdin.close()
+            self.responder.wait(timeout=10)
+        self.router.terminate()
+        self.router.wait(timeout=10)
+
+
+def run_round(modes: list[str], trips: int, block: int) -> dict[str, list[float]]:
+    """Every mode's rig up at once; blocks of `block` trips alternate between the modes (the order
+    reversed every block), so that whatever else loads the machine loads every mode alike."""
+    rigs = []
+    try:
+        for mode in modes:
+            rigs.append(Rig(mode))
         time.sleep(0.5)    # declarations settle
-        out = []
-        for i in range(trips + 100):
-            got.clear()
-            t0 = time.perf_counter_ns()
-            pub.put(PAYLOAD)
-            if not got.wait(2.0):
-                raise RuntimeError(f"{mode}: no answer to trip {i}")
-            if i >= 100:   # warm-up
-                out.append((time.perf_counter_ns() - t0) / 1e3)
-        sub.undeclare()
-        pub.undeclare()
-        s.close()
+        for rig in rigs:   # warm-up
+            for _ in range(100):
+                rig.trip()
+        out: dict[str, list[float]] = {m: [] for m in modes}
+        for b in range((trips + block - 1) // block):
+            for rig in (rigs if b % 2 == 0 else rigs[::-1]):
+                out[rig.mode] += [rig.trip() for _ in range(block)]
         return out
     finally:
-        if responder is not None:
-            responder.stdin.close()
-            responder.wait(timeout=10)
-        router.terminate()
-        router.wait(timeout=10)
+        for rig in rigs:
+            rig.close()
+
+
+def spread(ratios: list[float]) -> str:
+    """median [min-max] of per-round ratios"""
+    return f"{statistics.median(ratios):.2f}x [{min(ratios):.2f}-{max(ratios):.2f}]"
+
+
+def round_trips(rounds: int, trips: int, modes: list[str], block: int) -> dict:
+    lat: dict[str, list[float]] = {m: [] for m in modes}
+    ratios: dict[str, list[float]] = {m: [] for m in modes}
+    for r in range(rounds):
+        got = run_round(modes if r % 2 == 0 else modes[::-1], trips, block)
+        med = {}
+        for mode in modes:
+            lat[mode] += got[mode]
+            med[mode] = statistics.median(got[mode])
+        for mode in modes:
+            ratios[mode].append(med[mode] / med["off"])
+        print(f"round {r + 1}: " + "  ".join(f"{m} {med[m]:.0f} us ({ratios[m][-1]:.2f}x)" for m in modes), flush=True)
+    base = statistics.median(lat["off"])
+    print(f"lockstep round trip through a router, {rounds} rounds x {trips} trips per mode (us)")
+    print(f"{'mode':<14}{'median':>9}{'p90':>9}{'p99':>9}{'vs off':>9}   per round vs off: median [min-max]")
+    for mode, xs in lat.items():
+        q = statistics.quantiles(xs, n=100)
+        print(f"{mode:<14}{statistics.median(xs):>9.0f}{q[89]:>9.0f}{q[98]:>9.0f}{statistics.median(xs) / base:>8.2f}x"
+              f"   {spread(ratios[mode])}")
+    return {"median_us": {m: statistics.median(xs) for m, xs in lat.items()}, "round_ratios": ratios}
+
+
+def one_session(security: str, out: str, scenario: str, seed: int) -> dict:
+    import json
+    import protocol
+    from protocol import messages as m
+    from services.recorder import reading
+    env = dict(os.environ, MICRON_SECURITY=security)
+    argv = [sys.executable, "-m", "orchestrator.cli", "session", "--scenario", scenario, "--threshold-um", "100",
+            "--seed", str(seed), "--out", out, "--quiet"]
+    t0 = time.monotonic()
+    proc = subprocess.run(argv, env=env, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    wall_s = time.monotonic() - t0
+    if proc.returncode != 0:
+        raise RuntimeError(f"session ({security}) failed: {proc.stdout[-2000:]}")
+    summary = json.loads(open(os.path.join(out, "result.json")).read())["summary"]
+    dev = {}   # the device's last counters in the recording
+    for rec in reading.messages(os.path.join(out, "session.mcap"), topics=lambda t: t.endswith("hardware_sim/status"),
+                                log_time_order=False):
+        try:
+            dev = protocol.decode(rec.data, m.ServiceStatus, rec.topic).stats
+        except protocol.DecodeError:
+            continue
+    waits, wait_s = dev.get("lockstep_waits", 0), dev.get("lockstep_wait_s", 0.0)
+    return {"security": security, "wall_s": wall_s, "burnt": summary["burnt"], "planned": summary["planned"],
+            "mean_um": summary["mean_um"], "lockstep_wait_us": wait_s / waits * 1e6 if waits else None,
+            "load": os.getloadavg()[0]}
+
+
+def sessions(pairs: int, out: str, scenario: str, seed: int) -> dict:
+    rows = []
+    for i in range(pairs):
+        order = ("off", "on") if i % 2 == 0 else ("on", "off")
+        got = {sec: one_session(sec, os.path.join(out, f"pair{i + 1}-{sec}"), scenario, seed) for sec in order}
+        off, on = got["off"], got["on"]
+        row = {"pair": i + 1, "first": order[0], "off": off, "on": on, "wall_ratio": on["wall_s"] / off["wall_s"],
+               "lockstep_ratio": (on["lockstep_wait_us"] / off["lockstep_wait_us"]
+                                  if on["lockstep_wait_us"] and off["lockstep_wait_us"] else None)}
+        rows.append(row)
+        lr = f"{row['lockstep_ratio']:.2f}x" if row["lockstep_ratio"] else "-"
+        print(f"pair {i + 1} ({order[0]} first): wall off {off['wall_s']:.1f} s on {on['wall_s']:.1f} s "
+              f"({row['wall_ratio']:.2f}x); lockstep wait off {off['lockstep_wait_us'] or 0:.0f} us "
+              f"on {on['lockstep_wait_us'] or 0:.0f} us ({lr}); burnt {off['burnt']}/{off['planned']} "
+              f"{on['burnt']}/{on['planned']}, mean {off['mean_um']:.2f} / {on['mean_um']:.2f} um; "
+              f"load {off['load']:.0f}/{on['load']:.0f}", flush=True)
+    walls = [r["wall_ratio"] for r in rows]
+    locks = [r["lockstep_ratio"] for r in rows if r["lockstep_ratio"]]
+    print(f"{pairs} pairs: wall on/off {spread(walls)}, sum {sum(r['on']['wall_s'] for r in rows):.0f} s / "
+          f"{sum(r['off']['wall_s'] for r in rows):.0f} s"
+          + (f"; lockstep wait on/off {spread(locks)}" if locks else ""))
+    return {"pairs": rows}
 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--trips", type=int, default=1500)
+    p.add_argument("--rounds", type=int, default=10)
+    p.add_argument("--trips", type=int, default=1000)
+    p.add_argument("--block", type=int, default=20, help="trips in a row on one mode before the next")
+    p.add_argument("--modes", default=",".join(MODES), help=f"comma-separated, of {', '.join(MODES)} (off always)")
+    p.add_argument("--sessions", type=int, default=0, help="instead: this many pairs of whole sessions, off and on")
+    p.add_argument("--scenario", default="handheld")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--out", default="runs/security-bench")
+    p.add_argument("--json", default=None, help="also write the figures here")
     p.add_argument("--respond", default=None, help=argparse.SUPPRESS)
     args = p.parse_args(argv)
     if args.respond:
         return respond(args.respond)
     from services.security import credentials
     credentials.ensure()
-    lat: dict[str, list[float]] = {m: [] for m in MODES}
-    for r in range(args.rounds):
-        for mode in (list(MODES) if r % 2 == 0 else list(MODES)[::-1]):
-            lat[mode] += run_mode(mode, args.trips)
-    base = statistics.median(lat["off"])
-    print(f"lockstep round trip through a router, {args.rounds} rounds x {args.trips} trips per mode (us)")
-    print(f"{'mode':<14}{'median':>9}{'p90':>9}{'p99':>9}{'vs off':>9}")
-    for mode, xs in lat.items():
-        q = statistics.quantiles(xs, n=100)
-        print(f"{mode:<14}{statistics.median(xs):>9.0f}{q[89]:>9.0f}{q[98]:>9.0f}{statistics.median(xs) / base:>8.2f}x")
+    if args.sessions:
+        res = sessions(args.sessions, args.out, args.scenario, args.seed)
+    else:
+        modes = ["off"] + [m for m in args.modes.split(",") if m and m != "off"]
+        unknown = [m for m in modes if m not in MODES]
+        if unknown:
+            p.error(f"unknown mode(s) {', '.join(unknown)}: one of {', '.join(MODES)}")
+        res = round_trips(args.rounds, args.trips, modes, args.block)
+    if args.json:
+        import json
+        with open(args.json, "w") as f:
+            json.dump(res, f, indent=2)
     return 0
 
 
