@@ -107,6 +107,21 @@ class Rig:
             self.close()
             raise
 
+    def cpu_s(self) -> tuple[float, float]:
+        """CPU seconds (user + system) the router and the responder have used so far: what a mode
+        costs, less sensitive than latency to how others load the machine."""
+        out = []
+        for proc in (self.router, self.responder):
+            ns = 0
+            for task in os.listdir(f"/proc/{proc.pid}/task"):   # every thread's time on a CPU, in ns
+                try:
+                    with open(f"/proc/{proc.pid}/task/{task}/schedstat") as f:
+                        ns += int(f.read().split()[0])
+                except OSError:   # a thread that ended meanwhile
+                    continue
+            out.append(ns / 1e9)
+        return out[0], out[1]
+
     def trip(self) -> float:
         self.got.clear()
         t0 = time.perf_counter_ns()
@@ -139,10 +154,16 @@ def run_round(modes: list[str], trips: int, block: int) -> dict[str, list[float]
             for _ in range(100):
                 rig.trip()
         out: dict[str, list[float]] = {m: [] for m in modes}
+        cpu0 = {rig.mode: rig.cpu_s() for rig in rigs}
         for b in range((trips + block - 1) // block):
             for rig in (rigs if b % 2 == 0 else rigs[::-1]):
                 out[rig.mode] += [rig.trip() for _ in range(block)]
-        return out
+        cpu = {}
+        for rig in rigs:
+            r1, q1 = rig.cpu_s()
+            r0, q0 = cpu0[rig.mode]
+            cpu[rig.mode] = ((r1 - r0) / len(out[rig.mode]) * 1e6, (q1 - q0) / len(out[rig.mode]) * 1e6)
+        return out, cpu
     finally:
         for rig in rigs:
             rig.close()
@@ -156,23 +177,33 @@ def spread(ratios: list[float]) -> str:
 def round_trips(rounds: int, trips: int, modes: list[str], block: int) -> dict:
     lat: dict[str, list[float]] = {m: [] for m in modes}
     ratios: dict[str, list[float]] = {m: [] for m in modes}
+    cpu_us: dict[str, list[float]] = {m: [] for m in modes}
+    cpu_router_us: dict[str, list[float]] = {m: [] for m in modes}
     for r in range(rounds):
-        got = run_round(modes if r % 2 == 0 else modes[::-1], trips, block)
+        got, cpu = run_round(modes if r % 2 == 0 else modes[::-1], trips, block)
         med = {}
         for mode in modes:
             lat[mode] += got[mode]
             med[mode] = statistics.median(got[mode])
+            cpu_us[mode].append(sum(cpu[mode]))
+            cpu_router_us[mode].append(cpu[mode][0])
         for mode in modes:
             ratios[mode].append(med[mode] / med["off"])
-        print(f"round {r + 1}: " + "  ".join(f"{m} {med[m]:.0f} us ({ratios[m][-1]:.2f}x)" for m in modes), flush=True)
+        print(f"round {r + 1}: " + "  ".join(f"{m} {med[m]:.0f} us ({ratios[m][-1]:.2f}x, cpu router {cpu[m][0]:.0f} "
+                                              f"responder {cpu[m][1]:.0f} us)"
+                                             for m in modes) + f"  load {os.getloadavg()[0]:.0f}", flush=True)
     base = statistics.median(lat["off"])
     print(f"lockstep round trip through a router, {rounds} rounds x {trips} trips per mode (us)")
-    print(f"{'mode':<14}{'median':>9}{'p90':>9}{'p99':>9}{'vs off':>9}   per round vs off: median [min-max]")
+    print(f"{'mode':<14}{'median':>9}{'p90':>9}{'p99':>9}{'vs off':>9}   per round vs off: median [min-max]"
+          f"   CPU per trip (us): router+responder, vs off; router alone")
+    cpu_base = statistics.median(cpu_us["off"])
     for mode, xs in lat.items():
         q = statistics.quantiles(xs, n=100)
+        c = statistics.median(cpu_us[mode])
         print(f"{mode:<14}{statistics.median(xs):>9.0f}{q[89]:>9.0f}{q[98]:>9.0f}{statistics.median(xs) / base:>8.2f}x"
-              f"   {spread(ratios[mode])}")
-    return {"median_us": {m: statistics.median(xs) for m, xs in lat.items()}, "round_ratios": ratios}
+              f"   {spread(ratios[mode])}   {c:.0f} ({c / cpu_base:.2f}x); {statistics.median(cpu_router_us[mode]):.0f}")
+    return {"median_us": {m: statistics.median(xs) for m, xs in lat.items()}, "round_ratios": ratios,
+            "cpu_us_per_trip": cpu_us, "router_cpu_us_per_trip": cpu_router_us}
 
 
 def one_session(security: str, out: str, scenario: str, seed: int) -> dict:
