@@ -132,12 +132,18 @@ class Node:
         self.check("watches", rel)
         self._declared.append(self.session.liveliness().declare_subscriber(self.key(rel), callback, history=history))
 
-    def subscribe_raw(self, rel: str, callback: Callable[[zenoh.Sample], None], *, keep: bool = True) -> zenoh.Subscriber:
+    def subscribe_raw(self, rel: str, callback: Callable[[zenoh.Sample], None], *, keep: bool = True,
+                      direct: bool = False) -> zenoh.Subscriber:
         """Undecoded samples on zenoh's thread, for a node that handles payloads itself (the recorder, the
-        bridges). With keep=False the caller undeclares it (a subscription held only while watched)."""
+        bridges). With keep=False the caller undeclares it (a subscription held only while watched).
+        zenoh-python runs each subscription's callback on a thread of its own, so samples of two
+        subscriptions may be handled out of their arrival order; direct=True runs the callback on
+        zenoh's network thread instead, in arrival order across every direct subscription (it must
+        be quick: it holds up the link)."""
         self.check_truth(rel)
         self.check("subscribes", rel)
-        sub = self.session.declare_subscriber(self.key(rel), callback)
+        handler = zenoh.handlers.Callback(callback, indirect=False) if direct else callback
+        sub = self.session.declare_subscriber(self.key(rel), handler)
         if keep:
             self._declared.append(sub)
         return sub

@@ -138,10 +138,12 @@ def main(argv: list[str]) -> int:
             return
         node.inbox.put((k, RawSample(k, sample.payload.to_bytes(), recv_ns), handle))
 
-    # every key of the graph but simulator truth (scoring's alone: it keeps truth.mcap itself)
+    # every key of the graph but simulator truth (scoring's alone: it keeps truth.mcap itself), each
+    # on zenoh's network thread, so that the samples of all of them queue in the order they arrived
+    # (a session's first state must open its file before the poses behind it come)
     exprs = node.decl.subscribes
     for i, rel in enumerate(exprs):
-        node.subscribe_raw(rel, owned_by(i, exprs, node.ns, on_sample))
+        node.subscribe_raw(rel, owned_by(i, exprs, node.ns, on_sample), direct=True)
 
     def on_idle() -> None:
         core.tick()

@@ -166,7 +166,9 @@ def test_replay_goes_to_its_own_namespace_and_keeps_commands_from_a_live_device(
     conf.insert_json5("scouting/multicast/enabled", "false")
     with zenoh.open(conf) as s:
         heard: list[str] = []
-        sub = s.declare_subscriber("**", lambda x: heard.append(str(x.key_expr)))
+        # everything but the router's own heartbeat and status, which it puts every second
+        sub = s.declare_subscriber("**", lambda x: heard.append(str(x.key_expr))
+                                   if not str(x.key_expr).startswith(f"{NS}/router/") else None)
         time.sleep(0.3)
         out = subprocess.run(_micron() + ["replay", str(path), "--endpoint", endpoint], capture_output=True,
                              text=True, timeout=60, cwd=ROOT, env=dict(os.environ))
