@@ -78,6 +78,7 @@ class Session:
         self.device: m.DeviceStatus | None = None
         self.ctrl: m.ControllerState | None = None
         self.pose: m.AsapPose | None = None
+        self.first_pose: m.AsapPose | None = None   # the first pose of this run (after the reset)
         self.score: m.Score | None = None
         self.laser: list[m.LaserEvent] = []
         self.program_id = 0
@@ -308,7 +309,8 @@ class Session:
         base = dict(program_id=self.program_id, kind=kind, waypoints=[], targets_mm=np.zeros((0, 3)),
                     target_ids=np.zeros(0, np.int64), threshold_um=0.0, d_lim_mm=float(self.cfg["d_lim_mm"]),
                     rcm_mm=np.zeros(3), mode="automated", rate_hz=0.0, zones=[], tracking=False,
-                    calibration_id=-1, surface_id=-1, operator_enable=False)
+                    calibration_id=-1, surface_id=-1, operator_enable=False,
+                    run_id=self.first_pose.run_id if self.first_pose is not None else -1)
         base.update(fields)
         self.io.publish("controller/cmd", m.ControllerProgram(**base))
         return self.program_id

@@ -352,6 +352,7 @@ class ControllerProgram(Message):
     """What the controller runs next: hold, a trajectory, treat a plan, or stop; or `pause` (hold the
     running program where it is, fire nothing) and `resume` (go on with it)."""
     SCHEMA = "micron.ControllerProgram"
+    VERSION = 2
     program_id: int = F("int")
     kind: str = F("str", choices=("hold", "trajectory", "treat", "stop", "pause", "resume"))
     waypoints: list = F("list", item=F("msg", msg=Waypoint).metadata["spec"])
@@ -367,6 +368,8 @@ class ControllerProgram(Message):
     calibration_id: int = F("int", doc="the controller waits until it holds this calibration (-1: none)")
     surface_id: int = F("int", doc="likewise the surface (-1: none)")
     operator_enable: bool = F("bool", doc="the operator's enable (foot switch)")
+    run_id: int = F("int", default=-1, doc="the run of the device clock it is for (AsapPose.run_id): the "
+                    "controller starts it on that run's poses only (-1: on whichever run is current)")
 
     def validate(self) -> None:
         n = len(self.waypoints)

@@ -65,6 +65,8 @@ class ControllerNode:
         self.result_timeout_s = float(ncfg.get("result_timeout_s", 20.0))
         self.present: set[str] = set()
         self.deferred: deque = deque()        # poses that arrived during a wait (a world reset)
+        self.run_id: int | None = None        # the device clock's current run (AsapPose.run_id)
+        self.ended_runs: deque = deque(maxlen=64)  # runs left behind: their late poses and programs are dropped
         self._pose = (np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))
         self._reset_world()
         node.subscribe("device/asap/pose", self.on_pose)
@@ -122,7 +124,21 @@ class ControllerNode:
         self.publish_state(force=True)
 
     def on_program(self, msg: m.ControllerProgram) -> None:
+        if msg.run_id in self.ended_runs:
+            log.warning("controller: program %d is for run %d, which has ended: dropped", msg.program_id, msg.run_id)
+            return
         self.queued.append(msg)
+
+    def _for_this_run(self, msg: m.ControllerProgram) -> bool:
+        """A program sent for a run starts on that run's poses only: one that comes before its run's
+        first pose waits for it, instead of starting on the old run and being lost with it."""
+        return msg.run_id == -1 or msg.run_id == self.run_id
+
+    def _new_run(self, pose: m.AsapPose) -> None:
+        if self.run_id is not None and self.run_id not in (-1, pose.run_id):
+            self.ended_runs.append(self.run_id)
+        self.run_id = pose.run_id
+        self.queued = deque(p for p in self.queued if p.run_id in (-1, pose.run_id))
 
     def on_permit(self, msg: m.SessionPermit) -> None:
         self.permit_enable = bool(msg.permitted and msg.operator_enable)
@@ -154,6 +170,9 @@ class ControllerNode:
     def _program_ready(self, msg: m.ControllerProgram) -> bool:
         return ((msg.calibration_id < 0 or msg.calibration_id in self.calibrations)
                 and (msg.surface_id < 0 or msg.surface_id in self.surfaces))
+
+    def _startable(self) -> bool:
+        return bool(self.queued) and self._for_this_run(self.queued[0])
 
     def _idle(self) -> bool:
         return self.program_msg is None or self.program_msg.kind == "stop" or self.core.program_done \
@@ -195,9 +214,15 @@ class ControllerNode:
             log.exception("controller: state not published")
 
     def tick(self, pose: m.AsapPose) -> None:
-        if pose.stamp_ns <= self.last_stamp:
-            log.info("controller: device clock went back (%d -> %d): new run", self.last_stamp, pose.stamp_ns)
+        if pose.run_id in self.ended_runs:
+            return   # a late pose of a run that has ended: not this clock's
+        if self.run_id is None:
+            self._new_run(pose)
+        elif pose.run_id != self.run_id or pose.stamp_ns <= self.last_stamp:
+            # a new run: the simulator's reset names it; a device without runs restarts its clock
+            log.info("controller: new run %d (clock %d -> %d)", pose.run_id, self.last_stamp, pose.stamp_ns)
             self._reset_world()
+            self._new_run(pose)
         self.last_stamp = pose.stamp_ns
         if pose.frame_seq > self.last_frame_seq:
             self.frames.append((pose.frame_seq, pose.frame_stamp_ns))
@@ -206,10 +231,10 @@ class ControllerNode:
         # In lockstep the device waits only on `answer` ticks: programs start and commands leave only
         # there, so when they take effect does not depend on how fast this process runs.
         may_act = pose.answer or not lockstep
-        if may_act and lockstep and self._idle() and not self.queued:
-            if not self.pump(lambda: bool(self.queued), "the next program"):
+        if may_act and lockstep and self._idle() and not self._startable():
+            if not self.pump(self._startable, "the next program"):
                 return
-        if may_act and self.queued:
+        if may_act and self._startable():
             if lockstep and not self._program_ready(self.queued[0]):
                 if not self.pump(lambda: self._program_ready(self.queued[0]), "the program's calibration/surface",
                                  self.result_timeout_s):
