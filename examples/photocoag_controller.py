@@ -6,7 +6,7 @@ follows the vessels, and the controller core (services.controller.core) turns po
 goals and fire decisions, with configs/controller.yaml's settings and its modelled vision latency,
 as `micron session` runs them. Needs images=True and ticks_per_step=1 (the controller's 1 kHz).
 
-    python examples/photocoag_controller.py --scenario handheld --seeds 1-10 [--fidelity F] [--json OUT]
+    python examples/photocoag_controller.py --scenario handheld --seeds 1-10 [--fidelity F] [--off-plan-um U] [--json OUT]
 
 prints one row per seed (burnt, mean/std/max error against the truth, treatment time, CPU time).
 """
@@ -129,7 +129,8 @@ def run_episode(env, policy, seed: int) -> dict:
     errs = info["burn_errors_um"][info["burn_errors_um"] >= 0]
     return {"seed": seed, "burnt": int(len(errs)), "planned": int(len(info["burn_errors_um"])),
             "mean_um": float(errs.mean()) if len(errs) else None, "std_um": float(errs.std()) if len(errs) else None,
-            "max_um": float(errs.max()) if len(errs) else None, "treat_time_s": info["treat_time_s"],
+            "max_um": float(errs.max()) if len(errs) else None, "first_um": float(errs[0]) if len(errs) else None,
+            "treat_time_s": info["treat_time_s"],
             "episode_s": info["time_s"], "return": ret, "steps": steps, "end": info["end"],
             "refusals": info["refusals"], "cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
 
@@ -158,10 +159,12 @@ def main(argv=None) -> int:
     p.add_argument("--threshold-um", type=float, default=100.0)
     p.add_argument("--seeds", default="1")
     p.add_argument("--calibration", default="session", choices=("session", "quick"))
+    p.add_argument("--off-plan-um", type=float, default=None,
+                   help="end the episode at a burn this far off (default the env's 250; 1e9: burn the whole plan)")
     p.add_argument("--json", type=Path)
     a = p.parse_args(argv)
     env = gym.make("micron/Photocoag-v0", scenario=a.scenario, fidelity=a.fidelity, images=True,
-                   calibration=a.calibration)
+                   calibration=a.calibration, **({} if a.off_plan_um is None else {"off_plan_um": a.off_plan_um}))
     policy = ControllerPolicy(env.unwrapped.max_increment_mm, a.threshold_um)
     rows = []
     for s in seeds_arg(a.seeds):

@@ -232,7 +232,8 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 _SOURCES = ("hardware_sim", "services/vision", "services/controller", "services/tracker", "orchestrator/motion.py",
-            "orchestrator/patterns.py", "configs")
+            "orchestrator/patterns.py", "configs/scenarios", "configs/session.yaml", "configs/session-quick.yaml",
+            "configs/controller.yaml")
 _FINGERPRINT: str | None = None
 
 
