@@ -234,7 +234,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 _SOURCES = ("hardware_sim", "services/vision", "services/controller", "services/tracker", "orchestrator/motion.py",
             "orchestrator/patterns.py", "configs/scenarios", "configs/session.yaml", "configs/session-quick.yaml",
-            "configs/controller.yaml")
+            "configs/controller.yaml", "protocol/rig.py")
 _FINGERPRINT: str | None = None
 
 
