@@ -121,9 +121,16 @@ class VisionNode:
 
     # ------------------------------------------------------------ requests
     def drain_until(self, end_ns: int) -> None:
-        """Process frames already sent up to `end_ns` before answering about that window."""
+        """Process frames already sent up to `end_ns`, and the poses that close their pose means, before
+        answering about that window: otherwise what the answer is built from depends on how far the
+        machine's load let the inbox run (a frame with its instantaneous pose instead of its mean)."""
         deadline = time.monotonic() + DRAIN_TIMEOUT_S
-        while self.history.last_stamp_ns < end_ns - FRAME_PERIOD_NS and time.monotonic() < deadline:
+
+        def pending() -> bool:
+            return (self.history.last_stamp_ns < end_ns - FRAME_PERIOD_NS
+                    or bool(self.awaiting_mean and self.awaiting_mean[0] <= end_ns))
+
+        while pending() and time.monotonic() < deadline:
             item = self.node.next_event(0.05)
             if item is not None:
                 self.node.dispatch(item)

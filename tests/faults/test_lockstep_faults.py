@@ -1,6 +1,6 @@
-"""Faults in a lockstep (accelerated) rig: the controller killed mid-treatment, the tracker killed while
-the phantom is tracked, and the empty `hold` program (refused at decode; the rig keeps ticking).
-Table in runs/faults-lockstep.json."""
+"""Faults in a lockstep (accelerated) rig: vision, orchestrator, recorder and controller killed
+mid-treatment, the tracker killed while the phantom is tracked, and the empty `hold` program (refused
+at decode; the rig keeps ticking). Table in runs/faults-lockstep.json."""
 from __future__ import annotations
 
 import numpy as np
@@ -42,6 +42,13 @@ def test_empty_hold_is_refused_and_the_lockstep_rig_keeps_ticking(ls):
     TABLE.append({"fault": "empty hold program", "mode": "lockstep", "disarm_device_ms": "-", "disarm_wall_ms": "-",
                   "burns_after": 0, "outcome": "refused at decode, rig ticks",
                   "reason": f"controller/cmd rejected {w.rejected.get(K.key('controller/cmd'))}x"})
+
+
+@pytest.mark.parametrize("name", ["vision", "orchestrator", "recorder"])
+def test_killed_in_lockstep(ls, name):
+    fault_in_treatment(ls, name, lambda: ls.kill(name), "lockstep", 1000, TABLE)
+    ls.respawn(name)
+    ls.ready([name])
 
 
 def test_controller_killed_in_lockstep(ls):

@@ -1,0 +1,59 @@
+"""Before the vision service answers about a window it drains its inbox until the last frame of the
+window and the poses that close that frame's pose mean have come: what the calibration is built from
+must not depend on how far the machine's load let the inbox run. Pure: a fake node, no Zenoh."""
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+
+from protocol import messages as m
+from services.vision.node import VisionNode
+from services.vision.pipeline import POSE_MEAN_HALF_NS
+
+MS = 1_000_000
+
+
+class FakeNode:
+    def __init__(self):
+        self.handlers, self.events, self.stats, self.last_error = {}, deque(), {}, ""
+
+    def subscribe(self, rel, cb):
+        self.handlers[rel] = cb
+
+    def queryable(self, *_):
+        pass
+
+    def liveliness_token(self, *_):
+        pass
+
+    def publish(self, rel, msg):
+        pass
+
+    def next_event(self, timeout_s):
+        return self.events.popleft() if self.events else None
+
+    def dispatch(self, item):
+        rel, msg = item
+        self.handlers[rel](msg)
+
+
+def pose(stamp_ns: int) -> m.AsapPose:
+    return m.AsapPose(stamp_ns=stamp_ns, seq=stamp_ns // MS, platform_p_mm=np.zeros(3),
+                      platform_q_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), handle_p_mm=np.zeros(3),
+                      handle_q_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), frame_seq=-1, frame_stamp_ns=0,
+                      lockstep=True, run_id=1, answer=True)
+
+
+def test_drain_waits_for_the_poses_that_close_the_last_frames_mean():
+    node = FakeNode()
+    vision = VisionNode(node, None)
+    end = 100 * MS
+    vision.on_pose(pose(end))
+    vision.history.last_stamp_ns = end          # the window's last frame is processed ...
+    vision.awaiting_mean.append(end)            # ... but its pose mean is still open
+    later = [pose(end + k * MS) for k in range(1, POSE_MEAN_HALF_NS // MS + 3)]
+    node.events.extend(("device/asap/pose", p) for p in later)
+    vision.drain_until(end)
+    assert not vision.awaiting_mean             # the poses after the frame were taken in
+    assert len(node.events) < len(later)        # and the drain stopped once they were enough
