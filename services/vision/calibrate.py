@@ -12,6 +12,12 @@ orientation makes the offset a pure translation (invisible); tilts coupled to po
 a fixed RCM) make it nearly affine (almost invisible). The data must vary the tool's orientation
 about two axes independently of where the tip is. `offset_std_mm` (from the Gauss-Newton covariance
 at the optimum) says how well this data set pinned the offset down.
+
+Image lag: a frame may show the scene a few milliseconds before the ASAP pose filed with it (exposure
+to trigger stamp, the tracker's own delay). On a scan moving the tip at several mm/s, 6 ms is tens of
+micrometres along the motion, which the fit would otherwise spend on the offset (0.27 mm of offset
+error measured on such a scan). Given each pose's velocity, the lag is a fourth parameter of the same
+fit: the tip a frame shows is that of the pose `lag_s` earlier, `p - lag v + (R - lag [w]x R) offset`.
 """
 from __future__ import annotations
 
@@ -21,6 +27,7 @@ from pathlib import Path
 
 import numpy as np
 from scipy.optimize import minimize
+from scipy.spatial.transform import Rotation
 
 from protocol.rig import NOMINAL_L0_MM as L0_NOMINAL_MM
 from services.geometry.camera import dlt_projection, project
@@ -48,6 +55,45 @@ def offset_to_angles(offset_mm: np.ndarray) -> tuple[float, float, float]:
     theta_y = float(np.arcsin(x / l0))
     theta_x = float(np.arctan2(-y, z))
     return theta_x, theta_y, l0
+
+
+def skew(w: np.ndarray) -> np.ndarray:
+    """(N, 3, 3) cross-product matrices of (N, 3) vectors."""
+    w = np.asarray(w, dtype=np.float64).reshape(-1, 3)
+    S = np.zeros((len(w), 3, 3))
+    S[:, 0, 1], S[:, 0, 2], S[:, 1, 2] = -w[:, 2], w[:, 1], -w[:, 0]
+    S[:, 1, 0], S[:, 2, 0], S[:, 2, 1] = w[:, 2], -w[:, 1], w[:, 0]
+    return S
+
+
+def shift_poses(p_mm: np.ndarray, R: np.ndarray, v_mm_s: np.ndarray, w_rad_s: np.ndarray,
+                lag_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """The poses `lag_s` earlier, from their linear (mm/s) and angular (rad/s, ASAP frame) velocities."""
+    p = np.asarray(p_mm, dtype=np.float64).reshape(-1, 3)
+    Rs = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    if lag_s == 0.0:
+        return p, Rs
+    dR = Rotation.from_rotvec(-float(lag_s) * np.asarray(w_rad_s, dtype=np.float64).reshape(-1, 3)).as_matrix()
+    return p - float(lag_s) * np.asarray(v_mm_s, dtype=np.float64).reshape(-1, 3), dR @ Rs
+
+
+def pose_velocities(stamps_ns, p_mm, R, max_gap_s: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    """(v_mm_s, w_rad_s), each (N, 3): central differences of a sequence of poses (sorted by stamp),
+    one-sided at the ends and across gaps over max_gap_s; zero for a pose with no neighbour."""
+    t = np.asarray(stamps_ns, dtype=np.float64) * 1e-9
+    p = np.asarray(p_mm, dtype=np.float64).reshape(-1, 3)
+    Rs = np.asarray(R, dtype=np.float64).reshape(-1, 3, 3)
+    n = len(t)
+    v, w = np.zeros((n, 3)), np.zeros((n, 3))
+    for i in range(n):
+        lo = i - 1 if i > 0 and t[i] - t[i - 1] <= max_gap_s else i
+        hi = i + 1 if i + 1 < n and t[i + 1] - t[i] <= max_gap_s else i
+        if hi == lo:
+            continue
+        dt = t[hi] - t[lo]
+        v[i] = (p[hi] - p[lo]) / dt
+        w[i] = Rotation.from_matrix(Rs[hi] @ Rs[lo].T).as_rotvec() / dt
+    return v, w
 
 
 def tip_positions_mm(p_mm: np.ndarray, R: np.ndarray, offset_mm: np.ndarray) -> np.ndarray:
@@ -78,6 +124,7 @@ class CalibrationResult:
     iterations: int
     objective_px2: float               # eq. 4 on the inliers at the optimum
     notes: list[str] = field(default_factory=list)
+    image_lag_s: float = 0.0           # how much older a frame's content is than its pose (fitted, or 0)
 
     def tip_mm(self, p_mm: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Tip position(s) for platform pose(s) with the calibrated offset."""
@@ -116,30 +163,53 @@ class CalibrationResult:
         return cls.from_dict(json.loads(Path(path).read_text()))
 
 
+LAG_SCALE = 30.0   # the lag parameter is lag_s * LAG_SCALE: the simplex's 0.3 step is 10 ms
+
+
 class _Problem:
     """Eq. 4 for a parameter vector q = (theta_x * l0n, theta_y * l0n, l0), all millimetres at the
-    tip (the angles scaled by the nominal length, so one simplex size suits all three)."""
+    tip (the angles scaled by the nominal length, so one simplex size suits all three), and with
+    velocities given a fourth, the image lag (lag_s * LAG_SCALE)."""
 
-    def __init__(self, p, Rs, xl, xr, l0_nominal_mm):
+    def __init__(self, p, Rs, xl, xr, l0_nominal_mm, v=None, w=None):
         self.p, self.Rs, self.xl, self.xr = p, Rs, xl, xr
+        self.v, self.w = v, w
         self.scale = l0_nominal_mm
+        # d(tip)/d(lag) = -(v + [w]x R offset): precomputed parts
+        self.wR = None if w is None else skew(w) @ Rs
+
+    @property
+    def fits_lag(self) -> bool:
+        return self.v is not None
 
     def subset(self, mask):
-        return _Problem(self.p[mask], self.Rs[mask], self.xl[mask], self.xr[mask], self.scale)
+        return _Problem(self.p[mask], self.Rs[mask], self.xl[mask], self.xr[mask], self.scale,
+                        None if self.v is None else self.v[mask], None if self.w is None else self.w[mask])
 
     def offset(self, q):
         return tool_offset_mm(q[0] / self.scale, q[1] / self.scale, q[2])
 
+    def lag_s(self, q) -> float:
+        return float(q[3]) / LAG_SCALE if self.fits_lag and len(q) > 3 else 0.0
+
+    def tips(self, q):
+        off = self.offset(q)
+        tips = tip_positions_mm(self.p, self.Rs, off)
+        lag = self.lag_s(q)
+        if lag:
+            tips = tips - lag * (self.v + np.einsum("nij,j->ni", self.wR, off))
+        return tips
+
     def residuals(self, q):
         """Residual vector (4N,) with both cameras re-fitted by DLT, and the cameras."""
-        tips = tip_positions_mm(self.p, self.Rs, self.offset(q))
+        tips = self.tips(q)
         xl, xr = self.xl, self.xr
         M_l, M_r = dlt_projection(tips, xl), dlt_projection(tips, xr)
         return np.concatenate([(project(M_l, tips) - xl).ravel(), (project(M_r, tips) - xr).ravel()]), M_l, M_r
 
     def point_errors(self, q, M_l=None, M_r=None):
         """Per-point reprojection error in each image (cameras re-fitted unless given)."""
-        tips = tip_positions_mm(self.p, self.Rs, self.offset(q))
+        tips = self.tips(q)
         xl, xr = self.xl, self.xr
         if M_l is None:
             M_l, M_r = dlt_projection(tips, xl), dlt_projection(tips, xr)
@@ -156,12 +226,15 @@ def median_gate(errors_px: np.ndarray, k: float, floor_px: float) -> np.ndarray:
 def calibrate(p_mm: np.ndarray, R: np.ndarray, tip_left_px: np.ndarray, tip_right_px: np.ndarray,
               l0_nominal_mm: float = L0_NOMINAL_MM, robust: bool = True,
               gate_k: float = 4.0, gate_floor_px: float = 1.0, max_rounds: int = 4,
-              max_evaluations: int = 8000) -> CalibrationResult:
+              max_evaluations: int = 8000, v_mm_s: np.ndarray | None = None,
+              w_rad_s: np.ndarray | None = None) -> CalibrationResult:
     """Joint calibration from N platform poses and the tip detected in both images.
 
     p_mm (N, 3), R (N, 3, 3) from ASAP; tip_left_px, tip_right_px (N, 2). With `robust`, gross
     detection failures are dropped by a median-based gate on the per-point reprojection error
     (repeated after the optimisation, since the nominal offset inflates the first residuals).
+    With the poses' velocities (v_mm_s (N, 3), w_rad_s (N, 3) in the ASAP frame) the image lag is
+    fitted too (module docstring); without them it is taken as zero.
     """
     p = np.asarray(p_mm, dtype=np.float64)
     Rs = np.asarray(R, dtype=np.float64)
@@ -176,9 +249,16 @@ def calibrate(p_mm: np.ndarray, R: np.ndarray, tip_left_px: np.ndarray, tip_righ
     if not (np.all(np.isfinite(p)) and np.all(np.isfinite(Rs)) and np.all(np.isfinite(xl))
             and np.all(np.isfinite(xr))):
         raise ValueError("calibration inputs contain NaN or inf: pass only valid detections")
-    full = _Problem(p, Rs, xl, xr, l0_nominal_mm)
+    fit_lag = v_mm_s is not None and w_rad_s is not None
+    if fit_lag:
+        v_mm_s = np.asarray(v_mm_s, dtype=np.float64)
+        w_rad_s = np.asarray(w_rad_s, dtype=np.float64)
+        if v_mm_s.shape != (n, 3) or w_rad_s.shape != (n, 3) or not (np.all(np.isfinite(v_mm_s))
+                                                                    and np.all(np.isfinite(w_rad_s))):
+            raise ValueError(f"velocities must be finite (N, 3) arrays, got {v_mm_s.shape} {w_rad_s.shape}")
+    full = _Problem(p, Rs, xl, xr, l0_nominal_mm, v_mm_s if fit_lag else None, w_rad_s if fit_lag else None)
     notes: list[str] = []
-    q = np.array([0.0, 0.0, l0_nominal_mm])
+    q = np.array([0.0, 0.0, l0_nominal_mm] + ([0.0] if fit_lag else []))
 
     def gate(prob, qq, M_l=None, M_r=None):
         el, er, _, _ = prob.point_errors(qq, M_l, M_r)
@@ -205,7 +285,7 @@ def calibrate(p_mm: np.ndarray, R: np.ndarray, tip_left_px: np.ndarray, tip_righ
             return float(r @ r)
 
         # Steps of 0.3 mm at the tip: tens of pixels, well above the noise.
-        simplex = np.vstack([q, q + [0.3, 0, 0], q + [0, 0.3, 0], q + [0, 0, 0.3]])
+        simplex = np.vstack([q] + [q + 0.3 * e for e in np.eye(q.size)])
         res = minimize(objective, q, method="Nelder-Mead",
                        options={"initial_simplex": simplex, "xatol": 1e-6, "fatol": 1e-9,
                                 "maxiter": max_evaluations, "maxfev": max_evaluations})
@@ -235,7 +315,8 @@ def calibrate(p_mm: np.ndarray, R: np.ndarray, tip_left_px: np.ndarray, tip_righ
         reprojection_after_px=float(np.mean(np.concatenate([el, er]))),
         reprojection_after_left_px=float(np.mean(el)), reprojection_after_right_px=float(np.mean(er)),
         samples=n, inliers=int(mask.sum()), inlier_mask=mask, offset_std_mm=std,
-        converged=bool(res.success), iterations=int(res.nit), objective_px2=float(r @ r), notes=notes)
+        converged=bool(res.success), iterations=int(res.nit), objective_px2=float(r @ r), notes=notes,
+        image_lag_s=prob.lag_s(q))
 
 
 def _offset_std(prob: _Problem, q: np.ndarray, r0: np.ndarray, step: float = 1e-3) -> np.ndarray:

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
 from services.vision import detect
-from services.vision.calibrate import L0_NOMINAL_MM, CalibrationResult, calibrate, tip_positions_mm
+from services.vision.calibrate import (L0_NOMINAL_MM, CalibrationResult, calibrate, pose_velocities, shift_poses,
+                                       tip_positions_mm)
 from services.geometry.camera import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
 from services.geometry.plane import fit_plane, plane_homography
 from services.vision.reconstruct import beam_on_probe_ray_mm
@@ -168,6 +169,30 @@ class VisionHistory:
         while len(self.mean_poses) > self.items.maxlen:   # stamps come in order: the first is the oldest
             del self.mean_poses[next(iter(self.mean_poses))]
 
+    def velocities(self, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
+        """(v_mm_s, w_rad_s) (N, 3) of the platform at these stamps, from the mean poses of the
+        neighbouring frames (33 ms apart): what the image lag is fitted and compensated with."""
+        known = sorted(self.mean_poses)
+        if len(known) < 2:
+            return np.zeros((len(stamps_ns), 3)), np.zeros((len(stamps_ns), 3))
+        v, w = pose_velocities(known, [self.mean_poses[s][0] for s in known],
+                               [self.mean_poses[s][1] for s in known])
+        index = {s: i for i, s in enumerate(known)}
+        out_v, out_w = np.zeros((len(stamps_ns), 3)), np.zeros((len(stamps_ns), 3))
+        for k, s in enumerate(stamps_ns):
+            i = index.get(s)
+            if i is not None:
+                out_v[k], out_w[k] = v[i], w[i]
+        return out_v, out_w
+
+    def lagged(self, stamps_ns, p_mm, R) -> tuple[np.ndarray, np.ndarray]:
+        """The poses the frames at these stamps show, with the calibration's image lag."""
+        lag = 0.0 if self.last_calibration is None else float(self.last_calibration.image_lag_s)
+        if lag == 0.0:
+            return np.asarray(p_mm, float), np.asarray(R, float)
+        v, w = self.velocities(stamps_ns)
+        return shift_poses(p_mm, R, v, w, lag)
+
     def window(self, start_ns: int, end_ns: int):
         """(stamp, result, pose) in the window; the pose is the mean around the trigger when known."""
         return [(s, r, self.mean_poses.get(s, p) if p is not None else None)
@@ -181,30 +206,35 @@ class VisionHistory:
                              f"between {start_ns} and {end_ns} ns (need 12)")
         p = np.array([pose[0] for _, pose in rows])
         R = np.array([pose[1] for _, pose in rows])
+        stamps = [st for st, _, _ in stamped]
+        v, w = self.velocities(stamps)
         # The tip detector's end-cap model depends on how the probe faces the camera; the ASAP
         # rotation of each frame says (a fixed guess biases the recovered offset by ~130 um).
         aspects = [detect.end_aspect_for_axis(Ri @ np.array([0.0, 0.0, 1.0])) for Ri in R]
         tl = np.array([detect.tip_px_with_aspect(r.tip_left, a) for (r, _), a in zip(rows, aspects)])
         tr = np.array([detect.tip_px_with_aspect(r.tip_right, a) for (r, _), a in zip(rows, aspects)])
-        res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM)
+        res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM, v_mm_s=v, w_rad_s=w)
         # Second pass: each camera sees the probe from its own side (+-3.3 deg here), which moves the
         # end-cap correction by ~0.25 px in opposite directions; straight down, that difference became
         # a disparity bias (~0.3 px, ~30 um of depth for the beam). The first pass locates the cameras.
-        axis = R @ (res.tip_offset_mm / np.linalg.norm(res.tip_offset_mm))
-        tips = tip_positions_mm(p, R, res.tip_offset_mm)
+        p_seen, R_seen = shift_poses(p, R, v, w, res.image_lag_s)
+        axis = R_seen @ (res.tip_offset_mm / np.linalg.norm(res.tip_offset_mm))
+        tips = tip_positions_mm(p_seen, R_seen, res.tip_offset_mm)
         sides = []
         for M, name in ((res.M_left, "tip_left"), (res.M_right, "tip_right")):
             centre = camera_centre_mm(M)
             sides.append(np.array([detect.tip_px_with_aspect(getattr(r, name), detect.end_aspect_for_axis(a, centre, t))
                                    for (r, _), a, t in zip(rows, axis, tips)]))
         tl, tr = sides
-        res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM)
+        res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM, v_mm_s=v, w_rad_s=w)
         self.last_calibration = res
         keep = res.inlier_mask
-        self.calibration_points = (tip_positions_mm(p[keep], R[keep], res.tip_offset_mm), tl[keep], tr[keep])
+        p_seen, R_seen = shift_poses(p, R, v, w, res.image_lag_s)
+        self.calibration_points = (tip_positions_mm(p_seen[keep], R_seen[keep], res.tip_offset_mm), tl[keep], tr[keep])
         report = {"samples": res.samples, "inliers": res.inliers,
                   "reprojection_px": {"before": res.reprojection_before_px, "after": res.reprojection_after_px},
                   "tip_offset_mm": res.tip_offset_mm.tolist(), "offset_std_mm": res.offset_std_mm.tolist(),
+                  "image_lag_ms": res.image_lag_s * 1e3,
                   "converged": bool(res.converged), "notes": list(res.notes),
                   # the corrected detections the fit used, so a truth check can measure the detector
                   "tip_px": {"stamp_ns": [int(st) for st, _, _ in stamped],
@@ -223,22 +253,24 @@ class VisionHistory:
                     surface_id: int) -> tuple[m.Surface, dict]:
         if not pipeline.calibrated:
             raise ValueError("reconstruction needs a calibration first")
-        rows = [(r, pose) for _, r, pose in self.window(start_ns, end_ns)
-                if r.beam_valid and r.beam_mm is not None]
-        if len(rows) < 10:
-            raise ValueError(f"only {len(rows)} beam positions between {start_ns} and {end_ns} ns (need 10)")
-        posed = [(r, pose) for r, pose in rows if pose is not None]
+        stamped = [(st, r, pose) for st, r, pose in self.window(start_ns, end_ns)
+                   if r.beam_valid and r.beam_mm is not None]
+        if len(stamped) < 10:
+            raise ValueError(f"only {len(stamped)} beam positions between {start_ns} and {end_ns} ns (need 10)")
+        posed = [(st, r, pose) for st, r, pose in stamped if pose is not None]
         # a frame whose pose was lost (real time, a dropped sample) just leaves the ray fit
         on_ray = pipeline.tip_offset_mm is not None and len(posed) >= 10
         if on_ray:
-            rows = posed
+            rows = [(r, pose) for _, r, pose in posed]
             bl, br = np.array([r.beam_left_px for r, _ in rows]), np.array([r.beam_right_px for r, _ in rows])
-            # depth from the probe's ray (ASAP), not from the stereo disparity: see beam_on_probe_ray_mm
-            pts = beam_on_probe_ray_mm(pipeline.M_left, pipeline.M_right, bl, br,
-                                       np.array([pose[0] for _, pose in rows]),
-                                       np.array([pose[1] for _, pose in rows]), pipeline.tip_offset_mm)
+            # the poses the frames show (the calibration's image lag), then depth from the probe's ray
+            # (ASAP), not from the stereo disparity: see beam_on_probe_ray_mm
+            p_seen, R_seen = self.lagged([st for st, _, _ in posed], np.array([pose[0] for _, pose in rows]),
+                                         np.array([pose[1] for _, pose in rows]))
+            pts = beam_on_probe_ray_mm(pipeline.M_left, pipeline.M_right, bl, br, p_seen, R_seen,
+                                       pipeline.tip_offset_mm)
         else:
-            pts = np.array([r.beam_mm for r, _ in rows])
+            pts = np.array([r.beam_mm for _, r, _ in stamped])
         plane = fit_plane(pts, threshold_mm=PLANE_RANSAC_MM)
         refined = tip_err_px = None
         if on_ray and self.calibration_points is not None and self.last_calibration is not None:

@@ -120,3 +120,51 @@ def test_rejects_bad_shapes():
         calibrate(np.zeros((20, 3)), np.zeros((20, 3, 3)), np.zeros((20, 2)), np.zeros((19, 2)))
     with pytest.raises(ValueError):
         calibrate(np.zeros((5, 3)), np.zeros((5, 3, 3)), np.zeros((5, 2)), np.zeros((5, 2)))
+
+
+def _lagged_data(seed: int, lag_s: float, n: int = 300):
+    """Synthetic scan whose frames show each pose lag_s before it was measured (a moving platform)."""
+    from services.geometry.camera import project
+    from services.vision.calibrate import shift_poses
+    d = calibration_data(seed=seed, n=n, detect_noise_px=0.3, asap_noise_mm=0.002)
+    rng = np.random.default_rng(100 + seed)
+    v = rng.normal(0.0, 6.0, (n, 3))            # mm/s: the scan's pace
+    w = rng.normal(0.0, 0.15, (n, 3))           # rad/s: its tilting
+    p_seen, R_seen = shift_poses(d.p_mm, d.R, v, w, lag_s)
+    tips_seen = tip_positions_mm(p_seen, R_seen, d.offset_true_mm)
+    xl = project(d.M_left, tips_seen) + rng.normal(0.0, 0.3, (n, 2))
+    xr = project(d.M_right, tips_seen) + rng.normal(0.0, 0.3, (n, 2))
+    return d, v, w, xl, xr
+
+
+def test_image_lag_is_fitted_with_the_offset():
+    d, v, w, xl, xr = _lagged_data(seed=3, lag_s=0.006)
+    blind = calibrate(d.p_mm, d.R, xl, xr)
+    res = calibrate(d.p_mm, d.R, xl, xr, v_mm_s=v, w_rad_s=w)
+    assert res.image_lag_s == pytest.approx(0.006, abs=0.0005)
+    assert _offset_error_um(res, d) < TOL_UM
+    # the lag left out costs the offset several times more
+    assert _offset_error_um(blind, d) > 3 * _offset_error_um(res, d)
+    assert blind.image_lag_s == 0.0
+    assert res.reprojection_after_px < blind.reprojection_after_px
+
+
+def test_no_lag_fits_as_none():
+    d, v, w, xl, xr = _lagged_data(seed=4, lag_s=0.0)
+    res = calibrate(d.p_mm, d.R, xl, xr, v_mm_s=v, w_rad_s=w)
+    assert abs(res.image_lag_s) < 0.0005
+    assert _offset_error_um(res, d) < TOL_UM
+
+
+def test_pose_velocities_of_a_uniform_motion():
+    from scipy.spatial.transform import Rotation
+    from services.vision.calibrate import pose_velocities
+    t_ns = np.arange(6) * 33_333_333
+    t_ns[4:] += 500_000_000                        # a gap: one-sided differences either side of it
+    ts = t_ns * 1e-9
+    p = np.outer(ts, [1.0, -2.0, 0.5])
+    R = Rotation.from_rotvec(np.outer(ts, [0.0, 0.1, 0.2])).as_matrix()
+    v, w = pose_velocities(t_ns, p, R)
+    assert np.allclose(v, [1.0, -2.0, 0.5]) and np.allclose(w, [0.0, 0.1, 0.2])
+    v1, _ = pose_velocities(t_ns[:1], p[:1], R[:1])
+    assert np.all(v1 == 0.0)
