@@ -139,6 +139,13 @@ def fit_plane(points_mm: np.ndarray, threshold_mm: float = 0.15, seed: int = 0,
     return plane_from_normal_point(normal, centre, mask, rms)
 
 
+def msac_cost(plane: Plane, points_mm: np.ndarray, threshold_mm: float) -> float:
+    """Mean truncated squared distance, min(d, threshold)^2, of points to the plane (mm^2): how well a
+    plane explains a point set, outliers counted at the threshold (MSAC's score)."""
+    d = np.abs(plane.signed_distance_mm(points_mm))
+    return float(np.mean(np.minimum(d, threshold_mm) ** 2))
+
+
 def plane_homography(M_left: np.ndarray, M_right: np.ndarray, plane: Plane) -> np.ndarray:
     """H (3, 3): right px ~ H @ left px for points on the plane (eq. 6).
 

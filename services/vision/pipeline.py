@@ -18,11 +18,15 @@ from services.vision.coarse import CoarseFrame
 from services.vision.calibrate import (L0_NOMINAL_MM, CalibrationResult, calibrate, pose_velocities, shift_poses,
                                        tip_positions_mm)
 from services.geometry.camera import camera_centre_mm, dlt_projection, reprojection_errors, triangulate
-from services.geometry.plane import fit_plane, plane_homography
+from services.geometry.plane import fit_plane, msac_cost, plane_homography
 from services.vision.reconstruct import beam_on_probe_ray_mm
 
 HISTORY_FRAMES = 30 * 120     # two minutes of frame pairs
 PLANE_RANSAC_MM = 0.05        # inlier distance for the plane fit: a few times the beam's 3D noise
+# The spots on the probe's ray are kept unless their scatter about their plane (MSAC cost) is this many
+# times the stereo spots': their depth comes from the pose and the offset, so a pose the frames do not
+# show (a lag left, a platform that jerks) scatters them, where stereo needs only the two images.
+RAY_SCATTER_RATIO = 2.0
 POSE_MEAN_HALF_NS = 10_000_000  # calibration and reconstruction use the ASAP mean over +-10 ms of a trigger
 
 
@@ -271,9 +275,17 @@ class VisionHistory:
                                          np.array([pose[1] for _, pose in rows]))
             pts = beam_on_probe_ray_mm(pipeline.M_left, pipeline.M_right, bl, br, p_seen, R_seen,
                                        pipeline.tip_offset_mm)
-        else:
-            pts = np.array([r.beam_mm for _, r, _ in stamped])
-        plane = fit_plane(pts, threshold_mm=PLANE_RANSAC_MM)
+        stereo_pts = np.array([r.beam_mm for _, r, _ in (posed if on_ray else stamped)])
+        plane = fit_plane(stereo_pts, threshold_mm=PLANE_RANSAC_MM)
+        cost = {"stereo": msac_cost(plane, stereo_pts, PLANE_RANSAC_MM)}
+        if on_ray:
+            ray_plane = fit_plane(pts, threshold_mm=PLANE_RANSAC_MM)
+            cost["probe_ray"] = msac_cost(ray_plane, pts, PLANE_RANSAC_MM)
+            if cost["probe_ray"] <= RAY_SCATTER_RATIO * cost["stereo"]:
+                plane = ray_plane
+            else:
+                on_ray = False
+                pts = stereo_pts
         refined = tip_err_px = None
         if on_ray and self.calibration_points is not None and self.last_calibration is not None:
             keep = plane.inlier_mask
@@ -285,6 +297,7 @@ class VisionHistory:
                          rms_mm=float(plane.rms_mm), H=H)
         report = {"samples": int(plane.samples), "inliers": int(plane.inlier_count),
                   "rms_um": float(plane.rms_mm * 1e3), "points": "probe_ray" if on_ray else "stereo",
+                  "scatter_um": {k: float(np.sqrt(v) * 1e3) for k, v in cost.items()},
                   "matrices_refined": refined is not None}
         if refined is not None:
             report["refined_tip_reprojection_px"] = tip_err_px

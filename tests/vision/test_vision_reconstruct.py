@@ -209,3 +209,36 @@ def test_refining_the_matrices_with_beam_spots_on_the_surface_removes_a_depth_sc
     assert before > 8.0 and after < before / 2, (before, after)
     assert np.allclose(refined.tip_offset_mm, res.tip_offset_mm)
     assert hist.last_calibration is refined and "refined" in refined.notes[-1]
+
+
+def _history_of_sweep(M_l, M_r, xl, xr, p, R):
+    from services.vision.pipeline import PairResult, VisionHistory
+    hist = VisionHistory()
+    X = triangulate(M_l, M_r, xl, xr)
+    for k in range(len(p)):
+        res = PairResult(xl[k], xr[k], True, "ok", X[k], None, None, False, None)
+        hist.add(1_000_000_000 + k * 33_333_333, res, (p[k], R[k]))
+    return hist
+
+
+@pytest.mark.parametrize("pose_noise_mm, expect", [(0.0, "probe_ray"), (0.08, "stereo")])
+def test_reconstruction_keeps_the_probe_ray_unless_the_poses_scatter_it(pose_noise_mm, expect):
+    """Good poses: the spots on the probe's ray, which a 0.1 deg matrix error does not tilt. Poses that
+    do not match their frames (80 um, a platform the frames see late or jerking): the ray spots
+    scatter, and the stereo spots, which need only the two images, make the plane."""
+    from services.vision.pipeline import FramePipeline
+    rng = np.random.default_rng(7)
+    M_l, M_r = stereo_rig()
+    p, R, off, hits = _sweep_on_probe_ray(rng)
+    xl = project(M_l, hits) + rng.normal(0, 0.2, (len(hits), 2))
+    xr = project(M_r, hits) + rng.normal(0, 0.2, (len(hits), 2))
+    if pose_noise_mm == 0.0:
+        roll = cv2.getRotationMatrix2D((400.0, 300.0), 0.1, 1.0)
+        M_r = np.vstack([roll, [0, 0, 1]]) @ M_r
+    p = p + rng.normal(0, pose_noise_mm, p.shape)
+    hist = _history_of_sweep(M_l, M_r, xl, xr, p, R)
+    pipe = FramePipeline()
+    pipe.set_calibration(M_l, M_r, off)
+    surf, report = hist.reconstruct(0, 10 ** 12, pipe, 1)
+    assert report["points"] == expect, report
+    assert _angle_deg(surf.normal, np.array([0.0, 0.0, 1.0])) < 0.3
