@@ -49,7 +49,7 @@ class ControllerPolicy:
             raise ValueError("the controller policy needs images=True and ticks_per_step=1")
         rig = info["rig"]
         c = self.ctrl = Controller(self.core_config)
-        c.set_calibration(rig["tip_offset_mm"])
+        c.set_calibration(rig["tip_offset_mm"], rig.get("image_lag_s", 0.0))
         c.set_plane(rig["plane_normal"], rig["plane_point_mm"])
         c.set_phase("treat")
         c.set_operator_enable(True)

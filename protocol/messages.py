@@ -247,6 +247,8 @@ class Calibration(Message):
     reprojection_before_px: float = F("float", unit="px", doc="mean, nominal offset")
     reprojection_after_px: float = F("float", unit="px", doc="mean, optimised offset")
     samples: int = F("int")
+    image_lag_s: float = F("float", unit="s", default=0.0, doc="how much older a frame's content is than "
+                           "its stamp's ASAP pose (fitted with the offset; 0 for a calibration without it)")
 
 
 @dataclass

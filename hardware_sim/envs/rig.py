@@ -85,6 +85,7 @@ class RigKnowledge:
     tracking: bool                   # the eye moves: targets move with it (the tracker's job)
     plan_stamp_ns: int
     reports: dict = field(default_factory=dict)
+    image_lag_s: float = 0.0         # the calibration's fitted lag of a frame's content behind its stamp
 
     def as_dict(self) -> dict:
         """Fresh copies (a policy may keep them; nothing it does changes the environment's)."""
@@ -215,7 +216,7 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
         zones_mm=frame.to_mm(zuv) if len(zuv) else np.zeros((0, 3)),
         rcm_mm=rcm.copy(), neutral_tip_mm=tip.copy(), tool_axis=axis.copy(), d_lim_mm=d_lim,
         depth_tolerance_mm=float(DEFAULT_CONFIG["depth_tolerance_mm"]), tracking=bool(how.get("tracking", False)),
-        plan_stamp_ns=int(last.stamp_ns),
+        plan_stamp_ns=int(last.stamp_ns), image_lag_s=float(getattr(cal, "image_lag_s", 0.0)),
         reports={"calibration": {k: v for k, v in cal_report.items() if k != "tip_px"}, "reconstruction": rec_report})
     # the sweep's last goal stays commanded until the treatment's first
     eye_T = np.asarray(w.truth().eye_T, float).copy()

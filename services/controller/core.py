@@ -23,6 +23,7 @@ device's laser event (and its pulse) and the next unburnt target is taken.
 from __future__ import annotations
 
 import bisect
+import math
 from collections import deque
 
 import numpy as np
@@ -125,9 +126,13 @@ class Controller:
         self._meas_err_um: float | None = None
 
     # --- settings -----------------------------------------------------------------------------
-    def set_calibration(self, offset_mm) -> None:
-        """New tool offset (eq. 3): the learnt bias belonged to the old one, so it is forgotten."""
+    def set_calibration(self, offset_mm, image_lag_s: float = 0.0) -> None:
+        """New tool offset (eq. 3) and image lag: the learnt bias belonged to the old ones, so it is forgotten."""
         self._offset = _vec3("offset_mm", offset_mm)
+        lag = float(image_lag_s)
+        if not (math.isfinite(lag) and abs(lag) < 0.1):
+            raise ValueError(f"image_lag_s must be finite and under 0.1 s, got {image_lag_s!r}")
+        self.estimator.image_lag_ns = int(round(lag * 1e9))
         self.estimator.reset()
 
     def set_plane(self, normal, point_mm) -> None:

@@ -62,6 +62,9 @@ class BeamEstimator:
         self.gate_resets_after = int(gate_resets_after)
         self.max_extrapolation_ns = int(max_extrapolation_ns)
         self._normal = None if normal is None else unit(normal)
+        # a frame shows the beam this long before its stamp (the calibration's image lag): its
+        # measurement is compared with the geometry of that moment
+        self.image_lag_ns = 0
         self._stamps: deque[int] = deque()
         self._geo: deque[np.ndarray] = deque()
         self.n_updates = 0
@@ -182,7 +185,7 @@ class BeamEstimator:
         if self._last_update_ns is not None and frame_stamp_ns <= self._last_update_ns:
             self.n_rejected += 1
             return False
-        geo = self.geometric_at(frame_stamp_ns)
+        geo = self.geometric_at(frame_stamp_ns - self.image_lag_ns)
         if geo is None:
             self.n_rejected += 1
             return False

@@ -324,7 +324,8 @@ class ControllerNode:
         self.program_msg = msg
         self.node_fault = ""
         if msg.calibration_id >= 0:
-            self.core.set_calibration(self.calibrations[msg.calibration_id].tip_offset_mm)
+            cal = self.calibrations[msg.calibration_id]
+            self.core.set_calibration(cal.tip_offset_mm, float(cal.image_lag_s))
         if msg.surface_id >= 0:
             s = self.surfaces[msg.surface_id]
             self.core.set_plane(s.normal, s.point_mm)

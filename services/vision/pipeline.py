@@ -253,7 +253,8 @@ class VisionHistory:
                              tip_offset_mm=res.tip_offset_mm, theta_x_rad=float(res.theta_x_rad),
                              theta_y_rad=float(res.theta_y_rad), l0_mm=float(res.l0_mm),
                              reprojection_before_px=float(res.reprojection_before_px),
-                             reprojection_after_px=float(res.reprojection_after_px), samples=int(res.samples))
+                             reprojection_after_px=float(res.reprojection_after_px), samples=int(res.samples),
+                             image_lag_s=float(res.image_lag_s))
 
     def reconstruct(self, start_ns: int, end_ns: int, pipeline: FramePipeline,
                     surface_id: int) -> tuple[m.Surface, dict]:

@@ -114,3 +114,21 @@ def test_gate_rejects_an_outlier_then_relearns_a_real_jump():
         est.predict(k * TICK_NS, [0.0, 0.0, 0.0])
         est.update(k * TICK_NS, [0.5, 0.0, 0.0])
     assert est.estimate_mm[0] == pytest.approx(0.5, abs=0.01)
+
+
+def test_a_lagged_frame_is_compared_with_the_geometry_it_shows():
+    """A frame showing the beam 6 ms before its stamp, on a beam moving 5 mm/s: compared with the
+    geometry at its stamp it reads a 30 um false bias; with the image lag set, none."""
+    import numpy as np
+    from services.controller.kalman import BeamEstimator
+    biases = {}
+    for lag_ns in (0, 6_000_000):
+        est = BeamEstimator(normal=[0.0, 0.0, 1.0])
+        est.image_lag_ns = lag_ns
+        for k in range(0, 200):                      # 1 kHz poses, beam moving along x
+            est.predict(k * 1_000_000, np.array([5e-3 * k, 0.0, 0.0]))
+        frame_ns = 150_000_000
+        shown = np.array([5e-3 * (frame_ns - 6_000_000) / 1e6, 0.0, 0.0])   # where the beam was 6 ms before
+        assert est.update(frame_ns, shown)
+        biases[lag_ns] = float(np.linalg.norm(est.bias_mm(frame_ns)) * 1e3)
+    assert biases[0] > 25.0 and biases[6_000_000] < 0.5, biases
