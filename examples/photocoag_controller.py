@@ -159,9 +159,11 @@ def main(argv=None) -> int:
     p.add_argument("--seeds", default="1")
     p.add_argument("--calibration", default="session", choices=("session", "quick"))
     p.add_argument("--json", type=Path)
+    p.add_argument("--off-plan-um", type=float, default=250.0,
+                   help="a burn this far from its target ends the episode (a large value: every target is tried)")
     a = p.parse_args(argv)
     env = gym.make("micron/Photocoag-v0", scenario=a.scenario, fidelity=a.fidelity, images=True,
-                   calibration=a.calibration)
+                   calibration=a.calibration, off_plan_um=a.off_plan_um)
     policy = ControllerPolicy(env.unwrapped.max_increment_mm, a.threshold_um)
     rows = []
     for s in seeds_arg(a.seeds):
