@@ -21,7 +21,6 @@ import math
 import time
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 
 def _angle_deg(a, b) -> float:
@@ -37,6 +36,8 @@ def _tangential(d, n) -> np.ndarray:
 
 def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realistic", calibration: str = "quick",
              probe: int = 24, settle_ticks: int = 120) -> dict:
+    from scipy.spatial.transform import Rotation
+
     from hardware_sim.envs import rig as rig_mod
     from services.controller.servo import beam_from_pose
     from services.geometry.camera import triangulate
@@ -144,17 +145,18 @@ def spec(text: str) -> str:
     return "-".join(["realistic"] + [e for e in EFFECTS if e not in keep])
 
 
-def main(argv=None) -> int:
-    import argparse
-    import json
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+def add_args(p) -> None:
     p.add_argument("--scenario", default="clamped")
-    p.add_argument("--fidelity", nargs="+", default=["realistic"])
-    p.add_argument("--seeds", default="1")
-    p.add_argument("--calibration", default="quick")
-    p.add_argument("--probe", type=int, default=24)
-    p.add_argument("--json")
-    a = p.parse_args(argv)
+    p.add_argument("--fidelity", nargs="+", default=["realistic"],
+                   help="specs: realistic, ideal, realistic-<effect>..., or only-<effect> (every other effect off)")
+    p.add_argument("--seeds", default="1", help="a seed or a range, 1-10")
+    p.add_argument("--calibration", default="quick", help="session (configs/session.yaml) or quick")
+    p.add_argument("--probe", type=int, default=24, help="validation frames after the plan")
+    p.add_argument("--json", default=None)
+
+
+def run(a) -> int:
+    import json
     lo, _, hi = a.seeds.partition("-")
     rows = []
     for fid in a.fidelity:
@@ -167,6 +169,20 @@ def main(argv=None) -> int:
         with open(a.json, "w") as fh:
             json.dump(rows, fh, indent=2)
     return 0
+
+
+def register(verbs) -> None:
+    p = verbs.add_parser("estimate", help="the software's calibration, plane and beam estimates against the "
+                                          "simulator's truth, in-process (no router), per fidelity spec")
+    add_args(p)
+    p.set_defaults(func=run)
+
+
+def main(argv=None) -> int:
+    import argparse
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    add_args(p)
+    return run(p.parse_args(argv))
 
 
 if __name__ == "__main__":

@@ -170,9 +170,9 @@ def register(sub) -> None:
     t.add_argument("--scheduler", default=None, help="run the sessions on this Dask cluster (tcp://host:8786)")
     t.set_defaults(func=run_table, out="runs/table1")
     # profile, latency and sweep: each module registers its own verb
-    from orchestrator.bench import latency, sweep
+    from orchestrator.bench import estimation, latency, sweep
     from orchestrator.cli import bench_profile
-    for mod in (bench_profile, latency, sweep):
+    for mod in (bench_profile, latency, sweep, estimation):
         mod.register(verbs)
     b = verbs.add_parser("budget", help="one setting with each effect of the realistic rig off in turn")
     add_session_args(b)
