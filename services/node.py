@@ -80,10 +80,15 @@ class Node:
             raise graph.GraphError(f"{self.name} declares {kind} {rel!r}, which {graph.GRAPH_FILE.name} does not "
                                    f"list for it (its {kind}: {', '.join(getattr(self.decl, kind)) or 'none'})")
 
+    def check_truth(self, rel: str) -> None:
+        """Refuse a subscription that would hear simulator truth (any expression that meets a truth
+        key, `**` included) unless this node is scoring's (allow_truth)."""
+        if graph.intersects(rel, f"{K.TRUTH_PREFIX}/**") and not getattr(self, "allow_truth", False):
+            raise PermissionError(f"{self.name}: services may not subscribe to simulator truth ({rel})")
+
     def subscribe(self, rel: str, handler: Handler, cls: type[Message] | None = None) -> None:
         """Decode samples on `rel` as `cls` (default: the key table's class) and queue them."""
-        if K.is_truth(rel) and not getattr(self, "allow_truth", False):
-            raise PermissionError(f"{self.name}: services may not subscribe to simulator truth ({rel})")
+        self.check_truth(rel)
         self.check("subscribes", rel)
         full = self.key(rel)
         cls = cls or K.spec_for(rel, self.ns).msg
@@ -127,11 +132,18 @@ class Node:
         self.check("watches", rel)
         self._declared.append(self.session.liveliness().declare_subscriber(self.key(rel), callback, history=history))
 
-    def subscribe_raw(self, rel: str, callback: Callable[[zenoh.Sample], None], *, keep: bool = True) -> zenoh.Subscriber:
+    def subscribe_raw(self, rel: str, callback: Callable[[zenoh.Sample], None], *, keep: bool = True,
+                      direct: bool = False) -> zenoh.Subscriber:
         """Undecoded samples on zenoh's thread, for a node that handles payloads itself (the recorder, the
-        bridges). With keep=False the caller undeclares it (a subscription held only while watched)."""
+        bridges). With keep=False the caller undeclares it (a subscription held only while watched).
+        zenoh-python runs each subscription's callback on a thread of its own, so samples of two
+        subscriptions may be handled out of their arrival order; direct=True runs the callback on
+        zenoh's network thread instead, in arrival order across every direct subscription (it must
+        be quick: it holds up the link)."""
+        self.check_truth(rel)
         self.check("subscribes", rel)
-        sub = self.session.declare_subscriber(self.key(rel), callback)
+        handler = zenoh.handlers.Callback(callback, indirect=False) if direct else callback
+        sub = self.session.declare_subscriber(self.key(rel), handler)
         if keep:
             self._declared.append(sub)
         return sub
