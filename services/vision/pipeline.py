@@ -179,8 +179,13 @@ class VisionHistory:
 
     def velocities(self, stamps_ns) -> tuple[np.ndarray, np.ndarray]:
         """(v_mm_s, w_rad_s) (N, 3) of the platform at these stamps, from the mean poses of the
-        neighbouring frames (33 ms apart): what the image lag is fitted and compensated with."""
-        known = sorted(self.mean_poses)
+        neighbouring frames (33 ms apart): what the image lag is fitted and compensated with.
+        Only frames between the first and the last stamp count: a frame after the window may or may
+        not have its mean pose yet when the request comes, and the answer must not depend on that."""
+        if not len(stamps_ns):
+            return np.zeros((0, 3)), np.zeros((0, 3))
+        lo, hi = min(stamps_ns), max(stamps_ns)
+        known = sorted(s for s in self.mean_poses if lo <= s <= hi)
         if len(known) < 2:
             return np.zeros((len(stamps_ns), 3)), np.zeros((len(stamps_ns), 3))
         v, w = pose_velocities(known, [self.mean_poses[s][0] for s in known],
