@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import gymnasium as gym  # noqa: E402
 
 import hardware_sim.envs  # noqa: E402,F401  (registers micron/Photocoag-v0)
+from hardware_sim.envs.bench import seeds_arg  # noqa: E402
 from services.controller.core import Controller  # noqa: E402
 from services.controller.programs import Treat  # noqa: E402
 from services.vision.pipeline import FramePipeline  # noqa: E402
@@ -133,14 +134,6 @@ def run_episode(env, policy, seed: int) -> dict:
             "treat_time_s": info["treat_time_s"],
             "episode_s": info["time_s"], "return": ret, "steps": steps, "end": info["end"],
             "refusals": info["refusals"], "cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
-
-
-def seeds_arg(text: str) -> list[int]:
-    out = []
-    for part in text.split(","):
-        lo, _, hi = part.partition("-")
-        out += list(range(int(lo), int(hi or lo) + 1))
-    return out
 
 
 def summarise(rows: list[dict]) -> str:

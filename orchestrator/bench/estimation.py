@@ -39,6 +39,7 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
     from scipy.spatial.transform import Rotation
 
     from hardware_sim.envs import rig as rig_mod
+    from orchestrator.bench.simdata import settle
     from services.controller.servo import beam_from_pose
     from services.geometry.camera import triangulate
     from services.vision.pipeline import FramePipeline
@@ -70,12 +71,7 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
         d = (rcm - target) / np.linalg.norm(rcm - target)
         tip = target + k.d_lim_mm * d
         w.set_goal(tip, rcm, k.tip_offset_mm)
-        ticks = 0
-        while True:
-            out = w.step()
-            ticks += 1
-            if out.frame_due and ticks >= settle_ticks:
-                break
+        out = settle(w, settle_ticks)
         t = w.truth()
         if t.beam_hit_mm is None:
             continue

@@ -25,6 +25,16 @@ class SimSample:
     truth: object                # hardware_sim.world.Truth
 
 
+def settle(w, settle_ticks: int):
+    """Step the world until a frame is due after at least `settle_ticks` ticks; that tick's output."""
+    ticks = 0
+    while True:
+        out = w.step()
+        ticks += 1
+        if out.frame_due and ticks >= settle_ticks:
+            return out
+
+
 def _tilted(d0: np.ndarray, ax_deg: float, ay_deg: float) -> np.ndarray:
     """d0 tilted about two axes perpendicular to it (and to each other)."""
     e1 = np.cross(d0, [0.0, 0.0, 1.0])
@@ -65,12 +75,7 @@ def scan(n: int, seed: int = 0, scenario: str = "clamped", tilt_deg: float = 10.
             along = np.mean(along_mm) + 0.5 * (along_mm[1] - along_mm[0]) * np.sin(ph)
         tip = A + np.array([xy[0], xy[1], 0.0]) - along * d
         w.set_goal(tip, tip - rcm_dist * d, NOMINAL_OFFSET_MM)
-        ticks = 0
-        while True:
-            out = w.step()
-            ticks += 1
-            if out.frame_due and ticks >= settle_ticks:
-                break
+        out = settle(w, settle_ticks)
         left, right = w.render_pair()
         q = out.asap.platform_q_xyzw
         yield SimSample(left, right, np.array(out.asap.platform_p_mm), Rotation.from_quat(q).as_matrix(), w.truth())
