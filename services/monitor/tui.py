@@ -17,10 +17,12 @@ def _f(v, fmt: str = "{:.1f}", none: str = "-") -> str:
 
 def services_table(model: MonitorModel) -> Table:
     t = Table(title="services (heartbeats)", title_justify="left", expand=False)
-    for col, just in (("service", "left"), ("state", "left"), ("pid", "right"), ("uptime s", "right"),
-                      ("rejected", "right")):
-        t.add_column(col, justify=just)
     rows = model.health()
+    # a narrow terminal squeezes the numbers, never the names and states (a cut "con…" is unreadable)
+    names = max([len(name) for name, _, _ in rows] + [len("service")])
+    for col, just, width in (("service", "left", names), ("state", "left", len("silent")), ("pid", "right", None),
+                             ("uptime s", "right", None), ("rejected", "right", None)):
+        t.add_column(col, justify=just, no_wrap=width is not None, min_width=width)
     for name, state, h in rows:
         t.add_row(name, Text(state, style=STATE_STYLE[state]), str(h.heartbeat.pid),
                   f"{h.heartbeat.uptime_s:.0f}", str(h.heartbeat.rejected))

@@ -40,6 +40,7 @@ class VisionNode:
         self.calibration: m.Calibration | None = None
         self.surface: m.Surface | None = None
         self.next_id = 1
+        self.drain_timeout_s = DRAIN_TIMEOUT_S    # 0 where nothing more can come before an answer (offline)
         self.calibration_path = ""    # where the last computed calibration is saved (and re-saved when refined)
         node.subscribe("device/camera/left", lambda f: self.on_frame(f, "left"))
         node.subscribe("device/camera/right", lambda f: self.on_frame(f, "right"))
@@ -124,7 +125,7 @@ class VisionNode:
         """Process frames already sent up to `end_ns`, and the poses that close their pose means, before
         answering about that window: otherwise what the answer is built from depends on how far the
         machine's load let the inbox run (a frame with its instantaneous pose instead of its mean)."""
-        deadline = time.monotonic() + DRAIN_TIMEOUT_S
+        deadline = time.monotonic() + self.drain_timeout_s
 
         def pending() -> bool:
             return (self.history.last_stamp_ns < end_ns - FRAME_PERIOD_NS

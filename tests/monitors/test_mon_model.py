@@ -140,3 +140,16 @@ def test_rate_cap_keeps_half_of_a_jittery_30_hz_source_at_15_fps():
     assert 140 <= passed <= 151          # 10 s at 15 fps, jitter costing next to nothing
     assert sum(RateCap(15.0).due(t) for t in np.arange(100) / 5.0) == 100   # a slow source passes whole
     assert sum(RateCap(0).due(t) for t in arrivals) == 300                 # 0: no cap
+
+
+def test_a_narrow_terminal_squeezes_numbers_not_service_names():
+    """The live monitor once showed "con…" and "orc…": a long session row took the width from them."""
+    model = MonitorModel()
+    names = ["controller", "foxglove", "hardware_sim", "orchestrator", "recorder", "scoring", "tracker", "vision"]
+    for name in names:
+        model.on_message(heartbeat(name))
+    model.on_message(dataclasses.replace(state("treat"), detail="a detail long enough to want the whole width " * 3))
+    console = Console(width=100, record=True, file=open("/dev/null", "w"))
+    console.print(tui.render(model, "header"))
+    text = console.export_text()
+    assert all(f"{name} " in text for name in names), text

@@ -100,6 +100,7 @@ def _record(path, samples, lag: int = 0, second_run: int = 0):
         bus = _Bus(rec)
         view = _NodeView(bus, lag)
         vision = VisionNode(view, None)
+        vision.drain_timeout_s = 0.0      # the bus delivers nothing while a request is answered
         TrackerNode(_NodeView(bus))
         q0 = np.array([0.0, 0.0, 0.0, 1.0])
         replies = []
