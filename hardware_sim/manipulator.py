@@ -107,15 +107,22 @@ class Manipulator:
             p_rel = p_rel + corr
         return np.concatenate([p_rel, w]), clipped
 
+    def command(self, R_h: np.ndarray, p_h: np.ndarray) -> tuple[np.ndarray, bool] | None:
+        """This tick's (command, clipped): the goal's when active, else neutral; None when at rest
+        (nothing to move: the tick is skipped)."""
+        if self.active:
+            return self.desired(R_h, p_h)
+        if self.at_rest:
+            self.saturated = False
+            return None
+        return self.neutral_u, False
+
     def step(self, R_h: np.ndarray, p_h: np.ndarray) -> None:
         """Advance one tick with the handle at (R_h, p_h); updates R_rel, p_rel, saturated."""
-        if self.active:
-            u, clipped = self.desired(R_h, p_h)
-        else:
-            if self.at_rest:
-                self.saturated = False
-                return
-            u, clipped = self.neutral_u, False
+        cmd = self.command(R_h, p_h)
+        if cmd is None:
+            return
+        u, clipped = cmd
         A, B = self.Ad, self.Bd
         y = A[0, 0] * self.y + A[0, 1] * self.v + B[0] * u
         v = A[1, 0] * self.y + A[1, 1] * self.v + B[1] * u
@@ -196,13 +203,10 @@ class StewartManipulator(Manipulator):
         self.p_rel = self.p_rel + dx[:3]
 
     def step(self, R_h: np.ndarray, p_h: np.ndarray) -> None:
-        if self.active:
-            u, clipped = self.desired(R_h, p_h)
-        else:
-            if self.at_rest:
-                self.saturated = False
-                return
-            u, clipped = self.neutral_u, False
+        cmd = self.command(R_h, p_h)
+        if cmd is None:
+            return
+        u, clipped = cmd
         s, dt = self.s, self.dt_s
         target = self.leg_lengths(u[:3], rotvec_to_matrix(u[3:]) @ self.R_n)
         err = target - self.L
