@@ -26,10 +26,14 @@ inside the manipulator's workspace (a cylinder 4 mm long and 4 mm across around 
 tip, along the probe); the probe keeps pivoting about the plan's RCM. a[3] > 0 asks for a pulse at
 the next tick for the current target.
 
-Fail closed: a fire request is checked as the device would, from its own latest ASAP pose and the
-rig's calibration and plane: no current target, a pulse already in progress, the tip out of the
-depth window (|d_tip - d_lim| > tolerance) or the predicted beam in an avoidance zone refuses it; a
-refused fire does nothing and is counted in info["refusals"].
+Fail closed: a fire request is checked as the device checks a shot (services/device/safety.py), from
+its own latest ASAP pose and the rig's calibration and plane: no current target, the beam predicted
+from that geometry farther than fire_tolerance_um from the target (beam_off_target, on a still eye:
+with tracking the device needs the tracker's pose, which the policy has; default the session's
+tolerance: its 100 um threshold plus session.yaml's device_check margin) or in an avoidance zone, or
+a pulse already in progress refuses it, and so does the tip out of the depth window
+(|d_tip - d_lim| > tolerance, the controller's interlock). A refused fire does nothing; it is counted
+in info["refused_fires"] and each of its reasons in info["refusals"].
 
 Reward: -time_cost_per_s per device second; when a pulse lands, -error_cost_per_mm times the burn's
 distance to its target (along the surface, against the simulator's truth, as the scoring service
@@ -38,7 +42,7 @@ off_plan_cost and ends the episode (terminated). Burning the whole plan ends it 
 time_limit_s of device time truncates it.
 
 info: time_s, treat_time_s (start to the last pulse), burns_done, burn_errors_um (N,) in plan order
-(-1 where unburnt), refusals (by reason), refused_fires, end ("", "done", "off_plan",
+(-1 where unburnt), refusals (reasons counted), refused_fires, end ("", "done", "off_plan",
 "avoidance_zone", "time_limit"), and the step's burn (target_index, error_um) when one landed.
 
 Rig cache: rig_cache=DIR (or MICRON_RIG_CACHE) keeps each calibrated rig in DIR as a pickle, keyed
@@ -69,6 +73,7 @@ IMAGE_SHAPE = (2, 600, 800, 3)
 SCENARIOS = ("clamped", "handheld", "phantom")
 _CACHE: OrderedDict = OrderedDict()     # (scenario, seed, fidelity, calibration, pattern) -> PreparedRig
 CACHE_SIZE = 6
+DEFAULT_THRESHOLD_UM = 100.0            # `micron session --threshold-um`'s default
 
 
 def prepared_rig(scenario: str, seed: int, fidelity, calibration, pattern_uv_mm, cache_dir=None) -> rig_mod.PreparedRig:
@@ -106,7 +111,7 @@ class PhotocoagEnv(gym.Env):
                  time_cost_per_s: float = 1.0, error_cost_per_mm: float = 10.0, off_plan_um: float = 250.0,
                  off_plan_cost: float = 100.0, calibration: str | dict = "session", rig_seed: int | None = None,
                  random_start_s: float | None = None, pattern_uv_mm=None, render_mode: str | None = None,
-                 hold_frames: bool = False, rig_cache: str | None = None):
+                 hold_frames: bool = False, rig_cache: str | None = None, fire_tolerance_um: float | None = None):
         if scenario not in SCENARIOS:
             raise ValueError(f"scenario {scenario!r}: one of {', '.join(SCENARIOS)}")
         if fidelity is not None and fidelity.split("-")[0] not in rig_mod.fidelities():
@@ -115,7 +120,12 @@ class PhotocoagEnv(gym.Env):
             raise ValueError(f"ticks_per_step must be >= 1, got {ticks_per_step}")
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode {render_mode!r}: None or 'rgb_array'")
-        rig_mod.session_config(calibration)   # a bad name fails here, not at the first reset
+        cfg = rig_mod.session_config(calibration)   # a bad name fails here, not at the first reset
+        if fire_tolerance_um is None:   # what `micron session` gives the device (its default threshold)
+            fire_tolerance_um = DEFAULT_THRESHOLD_UM + float(cfg.get("device_check", {}).get("margin_um", 100.0))
+        if not float(fire_tolerance_um) > 0:
+            raise ValueError(f"fire_tolerance_um must be > 0, got {fire_tolerance_um}")
+        self.fire_tolerance_um = float(fire_tolerance_um)
         self.scenario, self.fidelity, self.images = scenario, fidelity, bool(images)
         self.hold_frames = bool(hold_frames)
         self.rig_cache = rig_mod.cache_dir(rig_cache)
@@ -178,6 +188,7 @@ class PhotocoagEnv(gym.Env):
         self._burnt_ids: dict[int, int] = {}
         self._pending: dict[int, int] = {}      # burn id -> target index
         self.refusals: dict[str, int] = {}
+        self.refused_fires = 0
         self._end = ""
         self._last_burn_ns: int | None = None
         self._frame = None
@@ -259,8 +270,10 @@ class PhotocoagEnv(gym.Env):
         f = self._ws_radius / r if r > self._ws_radius else 1.0
         return np.array([c[0] + ax * u[0] + f * r0, c[1] + ax * u[1] + f * r1, c[2] + ax * u[2] + f * r2])
 
-    def _refuse(self, reason: str) -> bool:
-        self.refusals[reason] = self.refusals.get(reason, 0) + 1
+    def _refuse(self, *reasons: str) -> bool:
+        for r in reasons:
+            self.refusals[r] = self.refusals.get(r, 0) + 1
+        self.refused_fires += 1
         return False
 
     def _fire(self) -> bool:
@@ -275,19 +288,26 @@ class PhotocoagEnv(gym.Env):
         axis = R @ self._offset / np.linalg.norm(self._offset)
         n = k.plane_normal
         along = float(axis @ n)
-        d_tip = float((k.plane_point_mm - tip) @ n) / along if abs(along) > 1e-9 else np.inf
+        d_tip = float((k.plane_point_mm - tip) @ n) / along if abs(along) > 1e-6 else np.inf
         reasons = []
         if not np.isfinite(d_tip) or abs(d_tip - k.d_lim_mm) > k.depth_tolerance_mm:
             reasons.append("depth_out_of_range")
+        if not (np.isfinite(d_tip) and d_tip >= 0):      # the device's beam meets no plane: fail closed
+            reasons.append("beam_off_target")
         else:
             beam = tip + d_tip * axis
-            for c, r in zip(k.zones_mm, k.zones_radius_mm):
-                dv = beam - c
-                if np.linalg.norm(dv - (dv @ n) * n) <= r:
-                    reasons.append("in_avoidance_zone")
-                    break
+
+            def in_plane_mm(v):
+                return float(np.linalg.norm(v - (v @ n) * n))
+
+            # with a moving eye the device compares against the tracker's targets; the env has no
+            # tracker of its own (the policy runs one), so it checks the aim on still eyes only
+            if not k.tracking and in_plane_mm(beam - k.targets_mm[self._idx]) * 1e3 > self.fire_tolerance_um:
+                reasons.append("beam_off_target")
+            if any(in_plane_mm(beam - c) <= r for c, r in zip(k.zones_mm, k.zones_radius_mm)):
+                reasons.append("in_avoidance_zone")
         if reasons:
-            return self._refuse(reasons[0])
+            return self._refuse(*reasons)
         bid = self.world.request_fire()
         if bid is None:
             return self._refuse("pulse_in_progress")
@@ -355,7 +375,7 @@ class PhotocoagEnv(gym.Env):
             "burns_done": self._burns_done,
             "burn_errors_um": self._errors.copy(),
             "refusals": dict(self.refusals),
-            "refused_fires": int(sum(self.refusals.values())),
+            "refused_fires": self.refused_fires,
             "end": self._end,
         }
 

@@ -69,7 +69,7 @@ def test_same_seed_and_actions_same_rollout_other_seed_differs():
 def test_observation_carries_no_truth(monkeypatch):
     """Stepping without a pulse never reads the simulator's truth; a pulse reads it only for the reward:
     with the truth's burns shifted 1 mm the observations stay the same and the reward changes."""
-    env = make(images=True)
+    env = make(images=True, fire_tolerance_um=1e9)   # the pulse at reset lands wherever the beam is
     obs, info = env.reset(seed=5)
     assert set(obs) == STATE_KEYS | IMAGE_KEYS
     w = env.unwrapped.world
@@ -112,7 +112,7 @@ def test_observation_carries_no_truth(monkeypatch):
 
 
 def test_fail_closed_refusals_do_nothing_and_are_counted():
-    env = make(time_limit_s=1.0)
+    env = make(time_limit_s=1.0, fire_tolerance_um=1e9)    # the depth alone (the aim: a test below)
     obs, info = env.reset(seed=2)
     u = env.unwrapped
     up = -u.rig.tool_axis      # away from the surface
@@ -174,8 +174,33 @@ def test_fire_into_an_avoidance_zone_is_refused():
     for _ in range(300):
         obs, *_ = env.step(np.r_[np.clip((tip - obs["goal_mm"]) / u.max_increment_mm, -1, 1), -1].astype(np.float32))
     obs, r, term, trunc, info = env.step(np.array([0, 0, 0, 1], np.float32))
-    assert obs["fire_refused"] == 1 and info["refusals"] == {"in_avoidance_zone": 1}
+    # the fovea is far from target 0 too: one refused fire, both reasons counted (as the device does)
+    assert obs["fire_refused"] == 1 and info["refused_fires"] == 1
+    assert info["refusals"] == {"in_avoidance_zone": 1, "beam_off_target": 1}
     assert not term and info["burns_done"] == 0
+
+
+def test_fire_off_the_target_is_refused_as_the_device_does():
+    env = make(time_limit_s=2.0, fire_tolerance_um=150.0)
+    obs, info = env.reset(seed=2)
+    rig, u = info["rig"], env.unwrapped
+    t0 = rig["targets_mm"][0]
+    side = np.cross(rig["tool_axis"], rig["plane_normal"])
+    aim = t0 + 0.4 * side / np.linalg.norm(side)      # 0.4 mm beside target 0, on the plane
+    goal = aim + rig["d_lim_mm"] * (rig["rcm_mm"] - aim) / np.linalg.norm(rig["rcm_mm"] - aim)
+    for _ in range(300):
+        obs, *_ = env.step(np.r_[np.clip((goal - obs["goal_mm"]) / u.max_increment_mm, -1, 1), -1].astype(np.float32))
+    a = obs["asap"][-1]
+    from scipy.spatial.transform import Rotation
+    R = Rotation.from_quat(a[3:7]).as_matrix()
+    tip, axis = a[:3] + R @ rig["tip_offset_mm"], R @ rig["tip_offset_mm"] / np.linalg.norm(rig["tip_offset_mm"])
+    n = rig["plane_normal"]
+    beam = tip + ((rig["plane_point_mm"] - tip) @ n) / (axis @ n) * axis
+    err_um = np.linalg.norm((beam - t0) - ((beam - t0) @ n) * n) * 1e3
+    assert err_um > 150.0 + 20.0       # clear of the tolerance, whatever the tremor
+    obs, r, term, trunc, info = env.step(np.array([0, 0, 0, 1], np.float32))
+    assert obs["fire_refused"] == 1 and info["refusals"] == {"beam_off_target": 1}
+    assert info["burns_done"] == 0 and u.world.truth().burns == ()
 
 
 def test_images_come_at_the_camera_rate_and_hold_frames_repeats_them():
