@@ -18,7 +18,7 @@ PHANTOM = (("phantom", 100, 1.0),)
 
 
 def _completed(run_dir: Path) -> dict | None:
-    from orchestrator import report
+    from orchestrator import paper, report
     """A run's result when it completed (session.json says done, result.json validates), else None."""
     try:
         status = json.loads((run_dir / "session.json").read_text()).get("status")
@@ -48,7 +48,7 @@ def _on_dask(args: argparse.Namespace, settings, out: Path) -> tuple[list, list]
         rec = records.get(t.run_id, {"status": "failed", "why": "no record"})
         if rec["status"] == "done":
             result = rec["result"]
-            result["setting"] = report.setting_of(result)
+            result["setting"] = paper.setting_of(result)
             results.append(result)
         else:
             failed.append({"scenario": t.scenario, "threshold_um": t.threshold_um, "rate_hz": t.rate_hz,
@@ -57,12 +57,12 @@ def _on_dask(args: argparse.Namespace, settings, out: Path) -> tuple[list, list]
 
 
 def run_table(args: argparse.Namespace) -> int:
-    from orchestrator import report   # imported here: `micron` registers this verb at every start
+    from orchestrator import paper, table1   # imported here: `micron` registers this verb at every start
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
     settings = FIXED_SURFACE + (() if args.no_phantom else PHANTOM)
     if args.only:
-        settings = tuple(s for s in settings if report.setting_of(
+        settings = tuple(s for s in settings if paper.setting_of(
             {"scenario": s[0], "threshold_um": s[1], "rate_hz": s[2]}) in args.only)
     results, failed = [], []
     t0 = time.monotonic()
@@ -88,14 +88,14 @@ def run_table(args: argparse.Namespace) -> int:
                 else:
                     code, result = run_session(run)
                 if code == 0 and result is not None:
-                    result["setting"] = report.setting_of(result)
+                    result["setting"] = paper.setting_of(result)
                     results.append(result)
                 else:
                     failed.append({"scenario": scenario, "threshold_um": threshold, "rate_hz": rate, "seed": seed,
                                    "why": (result or {}).get("aborted", f"exit {code}")})
                 view.end_run()
-    md, table = report.table1(results)
-    md_img, table_img = report.table1(results, source="image_summary")
+    md, table = table1.table1(results)
+    md_img, table_img = table1.table1(results, source="image_summary")
     table["image_analysis"] = table_img
     table["failed"] = failed
     table["trials"] = args.trials
@@ -108,7 +108,7 @@ def run_table(args: argparse.Namespace) -> int:
     if failed:
         text += "\nFailed runs:\n" + "\n".join(f"- {f}" for f in failed) + "\n"
     (out / "table1.md").write_text(text)
-    report.fig8_png(table, out / "fig8.png")
+    table1.fig8_png(table, out / "fig8.png")
     print(text)
     print(f"bench: wrote {out / 'table1.md'}, {out / 'table1.json'}, {out / 'fig8.png'} ({table['wall_s']:.0f} s wall)")
     return 0 if not failed else 1

@@ -180,7 +180,7 @@ def cmd_list(args: argparse.Namespace) -> int:
 
 
 def cmd_show(args: argparse.Namespace) -> int:
-    from orchestrator.report import format_row
+    from orchestrator.table1 import format_row
 
     try:
         path = resolve(args.run, Path(args.dir))

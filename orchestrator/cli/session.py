@@ -12,7 +12,7 @@ from pathlib import Path
 import zenoh
 
 import protocol
-from orchestrator import report
+from orchestrator import table1
 from orchestrator.cli import preflight
 from orchestrator.cli import runs as runs_cli
 from orchestrator.cli.launcher import Launcher
@@ -263,7 +263,7 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
         why = (result or {}).get("aborted", phase)
         print(f"session: {phase}: {why} (see {out})", file=sys.stderr)
         return 1, result
-    print(report.format_row(result))
+    print(table1.format_row(result))
     print(f"session: wrote {result_path} ({wall:.1f} s wall)")
     if not args.quiet:
         runs_cli.after_session(out, result)

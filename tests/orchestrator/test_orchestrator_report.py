@@ -7,18 +7,9 @@ import pytest
 
 from orchestrator.errors import ResultError
 from orchestrator.patterns import paper_pattern, place_on_plane
-from orchestrator.report import (
-    PAPER_BY_SETTING,
-    PAPER_TABLE1,
-    build_result,
-    fig8_png,
-    format_row,
-    load_result,
-    setting_of,
-    table1,
-    validate_result,
-    write_result,
-)
+from orchestrator.paper import PAPER_BY_SETTING, PAPER_TABLE1, setting_of
+from orchestrator.report import build_result, load_result, validate_result, write_result
+from orchestrator.table1 import fig8_png, format_row, table1
 from services.scoring.image import score_image, score_truth
 from tests.scoring.scoring_synth import MAPPING, render
 
