@@ -56,7 +56,8 @@ def setting_of(result: Mapping[str, Any]) -> str:
     return f"{kind}{mode}_{value}"
 
 
-def _label(setting: str) -> str:
+def label(setting: str) -> str:
+    """The words a table shows for a setting: the paper's label, or the key itself."""
     row = PAPER_BY_SETTING.get(setting)
     return row.label if row else setting.replace("_", " ")
 

@@ -21,9 +21,8 @@ from __future__ import annotations
 import json
 import math
 import platform
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 

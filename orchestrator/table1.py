@@ -8,14 +8,10 @@ from typing import Any, Iterable, Mapping
 import numpy as np
 
 from orchestrator.errors import ResultError
-from orchestrator.paper import PAPER_BY_SETTING, PAPER_TABLE1, _label, paper_row, setting_of
+from orchestrator.paper import PAPER_BY_SETTING, PAPER_TABLE1, label, paper_row, setting_of
 from orchestrator.report import validate_result
 
 _METRICS = ("mean_um", "std_um", "max_um", "time_s")
-
-
-def _fmt(x: float | None, nd: int = 1) -> str:
-    return "—" if x is None else f"{x:.{nd}f}"
 
 
 def format_row(result: Mapping[str, Any]) -> str:
@@ -64,7 +60,7 @@ def table1(results: Iterable[Mapping[str, Any]], source: str = "summary") -> tup
         rows.append(
             {
                 "setting": key,
-                "label": _label(key),
+                "label": label(key),
                 "trials": len(trials),
                 "planned": sum(t["planned"] for t in trials),
                 "burnt": sum(t["burnt"] for t in trials),

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.codec import A, F, Invalid, Message
+from protocol.codec import A, F, Message
 from protocol.messages.vocab import BEAM_REASONS
 
 

@@ -5,7 +5,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from protocol.codec import A, F, Invalid, Message
+from protocol.codec import A, F, Message
 
 
 # ---------------------------------------------------------------- simulator truth (scoring and tests only)

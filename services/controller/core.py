@@ -2,7 +2,8 @@
 
 Pure and event-driven: every input carries the device's stamp and nothing reads a wall clock, so the same
 event sequence gives the same outputs. The Zenoh node (node.py) only feeds events in and publishes what
-comes out.
+comes out. What the inputs say of the rig now (offset, plane, eye transform, latest pose and frame, the
+beam estimate) is kept in inputs.py; the programs and their checks are programs.py.
 
 Goal law (config "pd_base"):
 - "goal" (default): the incremental form of eqs. 13+15, goal_k = goal_{k-1} + kp*e + kd*de +
@@ -30,7 +31,7 @@ from .inputs import Inputs
 from .outputs import BurnRecord, ControllerState, FireRequest, GoalCommand, TickOutput
 from .programs import Hold, Trajectory, Treat, checked, interpolate
 from .servo import Plane, depth_corrected_goal, goal_from_target, pd_goal, unit
-from .trigger import AUTOMATED, FIRING, MANUAL, FrameCheck, Trigger
+from .trigger import FIRING, FrameCheck, Trigger
 
 TREAT_PHASE = il.TREAT_PHASE
 
@@ -80,9 +81,11 @@ class Controller:
 
     # --- settings -----------------------------------------------------------------------------
     def set_calibration(self, offset_mm, image_lag_s: float = 0.0) -> None:
+        """New tool offset (eq. 3) and image lag: the learnt bias belonged to the old ones, so it is forgotten."""
         self.inputs.set_calibration(offset_mm, image_lag_s)
 
     def set_plane(self, normal, point_mm) -> None:
+        """The reconstructed plane at plan time (tracking moves it with the eye)."""
         self.inputs.set_plane(normal, point_mm)
 
     def set_phase(self, phase: str) -> None:
@@ -209,9 +212,11 @@ class Controller:
     # --- events -------------------------------------------------------------------------------
     def on_vision(self, frame_stamp_ns: int, beam_valid: bool, beam_mm, beam_reason: str | None = None,
                   tip_mm_or_None=None) -> None:
+        """One vision result, stamped with its frame. Older-than-latest results are dropped."""
         self.inputs.on_vision(frame_stamp_ns, beam_valid, beam_mm, beam_reason, tip_mm_or_None)
 
     def on_tracker(self, stamp_ns: int, T_4x4, healthy: bool) -> None:
+        """The eye's rigid transform since the plan. A malformed transform counts as unhealthy."""
         self.inputs.on_tracker(stamp_ns, T_4x4, healthy)
 
     def on_laser_event(self, stamp_ns: int, target_id: int, burn_id=None, fired: bool = True, pulse_ns: int = 0,
