@@ -38,10 +38,8 @@ from typing import Iterable, Sequence
 import numpy as np
 
 from orchestrator.errors import PatternError, PatternFileError, PlanError
+from protocol.pattern import PAPER_RING_DIAMETERS_MM, PAPER_SPACING_MM, PAPER_TARGET_COUNT
 
-PAPER_RING_DIAMETERS_MM = (1.0, 2.0, 3.0)
-PAPER_SPACING_MM = 0.6
-PAPER_TARGET_COUNT = 32
 # The manipulator's workspace is a cylinder 4 mm in diameter (paper, section II.A): a target farther
 # than its radius from the pattern centre cannot be reached without the hand moving.
 REACH_RADIUS_MM = 2.0

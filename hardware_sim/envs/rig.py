@@ -235,7 +235,7 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]
 _SOURCES = ("hardware_sim", "services/vision", "services/controller", "services/tracker", "orchestrator/motion.py",
             "orchestrator/patterns.py", "configs/scenarios", "configs/session.yaml", "configs/session-quick.yaml",
-            "configs/controller.yaml", "protocol/rig.py")
+            "configs/controller.yaml", "protocol/rig.py", "protocol/pattern.py")
 _FINGERPRINT: str | None = None
 
 

@@ -22,9 +22,8 @@ import cv2
 import numpy as np
 from scipy.optimize import linear_sum_assignment
 
+from protocol.pattern import PAPER_RING_DIAMETERS_MM  # the circles drawn on the post-op image
 from protocol.summary import Summary, summarize  # noqa: F401  (scoring states its results in these)
-
-PAPER_RING_DIAMETERS_MM = (1.0, 2.0, 3.0)  # the paper's pattern circles, drawn on the post-op image
 
 
 class ScoringError(ValueError):
