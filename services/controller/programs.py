@@ -1,4 +1,5 @@
-"""The programs the controller runs: hold a pose, follow a trajectory, treat a list of targets."""
+"""The programs the controller runs (hold a pose, follow a trajectory, treat a list of targets), their
+checks and defaults (`checked`), and where a trajectory is at a given time (`interpolate`)."""
 from __future__ import annotations
 
 import bisect
