@@ -106,3 +106,13 @@ def _all_imports(path: Path) -> list[tuple[str, int]]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             out.append((node.module, node.lineno))
     return out
+
+
+MAX_MODULE_LINES = 500
+
+
+def test_modules_stay_small():
+    """A module does one job: past ~500 lines it holds more than one (docs/architecture.md)."""
+    big = [f"{path.relative_to(ROOT)}: {n} lines" for _, path in modules()
+           if (n := len(path.read_text().splitlines())) > MAX_MODULE_LINES]
+    assert not big, f"modules over {MAX_MODULE_LINES} lines; cut them along their jobs:\n" + "\n".join(big)
