@@ -59,9 +59,9 @@ class DeviceNode:
         node.subscribe("tracker/pose", lambda msg: self.cmds.safety.on_tracker(msg))
         node.subscribe("sim/cmd/reset", self.on_reset)
         node.subscribe("sim/cmd/postop", self.on_postop)
-        ns = node.key("lockstep/")
+        # set before the watch: its history (tokens already there) may arrive on a zenoh thread at once
+        self._ns_len = len(node.key("lockstep/"))
         node.watch_liveliness("lockstep/*", self._on_token)
-        self._ns_len = len(ns)
         # the session's channel dies with the orchestrator: withdraw the permit at once rather than let
         # its 500 ms lease run on with nobody supervising (a burn could land in that window)
         node.watch_liveliness("alive/orchestrator", self._on_orchestrator_token, history=False)
