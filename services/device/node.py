@@ -30,6 +30,7 @@ log = logging.getLogger("micron.device")
 
 TICK_NS = 1_000_000
 STATUS_EVERY_TICKS = 100
+STATUS_WAITING_S = 0.5    # wall seconds between statuses while a lockstep answer is awaited
 LOCKSTEP_WARN_S = 30.0
 
 
@@ -226,13 +227,18 @@ class DeviceNode:
             self.lockstep_wait_ns += time.monotonic_ns() - t0_ns
 
     def _wait_answer(self, stamp_ns: int) -> None:
-        t0 = last = time.monotonic()
+        t0 = last = status_at = time.monotonic()
         def answered() -> bool:
             return self.answered_ns >= stamp_ns and self.cmds.received.get(stamp_ns, 0) >= self.answer_commands
 
         while not answered() and "controller" in self.participants and not self.reset_pending:
             if not self.drain(0.05):
                 return
+            if time.monotonic() - status_at > STATUS_WAITING_S:
+                # an idle lockstep rig waits here until a session's program comes: its status still goes
+                # out, or an orchestrator started meanwhile never hears of the device
+                status_at = time.monotonic()
+                self.publish_status()
             if time.monotonic() - last > LOCKSTEP_WARN_S:
                 last = time.monotonic()
                 self.lockstep_timeouts += 1
