@@ -25,6 +25,11 @@ from tests.e2e_helpers import ROOT
 
 RIG = ["hardware_sim", "vision", "tracker", "controller", "orchestrator", "recorder"]
 
+# the fault sessions' short calibration burns the clamped slide, but a tracked phantom never came under the
+# threshold after it; the phantom's fault runs on the quick session's calibration
+FAULTS_CONFIG = Path(__file__).with_name("session-faults.yaml")
+QUICK_CONFIG = ROOT / "configs" / "session-quick.yaml"
+
 
 class Watch:
     """What a test needs to time a fault: the latest device stamp, the arming, the laser's events."""
@@ -87,7 +92,7 @@ class Rig:
         os.environ["MICRON_SECURITY"] = "off"     # this process's clients too (the watch, the forgers)
         self.launcher = Launcher(endpoint=self.ep, only=RIG, log_dir=base / "logs",
                                  env={"MICRON_SECURITY": "off", "MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
-                                      "MICRON_SESSION_CONFIG": str(ROOT / "configs" / "session-quick.yaml"),
+                                      "MICRON_SESSION_CONFIG": str(FAULTS_CONFIG),
                                       "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full")})
         self.launcher.start(timeout_s=60.0)   # a loaded machine starts the router slowly
         self.ready(RIG)
@@ -119,6 +124,13 @@ class Rig:
         router_cmd, services = svc.load()
         cmd = router_cmd if name == "router" else next(s.command for s in services if s.name == name)
         self.launcher._spawn(name, cmd)
+
+    def session_config(self, path: Path) -> None:
+        """Restart the orchestrator with another session config (the session reads it at start-up)."""
+        self.kill("orchestrator")
+        self.launcher.env["MICRON_SESSION_CONFIG"] = str(path)
+        self.respawn("orchestrator")
+        self.ready(["orchestrator"])
 
     def close(self) -> None:
         for sub in self.watch.subs:

@@ -13,7 +13,7 @@ import pytest
 
 from protocol import keys as K
 from protocol import messages as m
-from tests.faults.fault_helpers import Rig, fault_in_treatment, print_table, session_cli
+from tests.faults.fault_helpers import FAULTS_CONFIG, QUICK_CONFIG, Rig, fault_in_treatment, print_table, session_cli
 
 pytestmark = pytest.mark.slow
 TABLE: list[dict] = []
@@ -57,6 +57,18 @@ def test_controller_killed(rt):
     fault_in_treatment(rt, "controller", lambda: rt.kill("controller"), "realtime", 200, TABLE)
     rt.respawn("controller")
     rt.ready(["controller"])
+
+
+def test_tracker_killed_while_tracking(rt):
+    # the phantom's eye moves and the plan moves with the tracker's eye pose: without it nothing may fire
+    rt.session_config(QUICK_CONFIG)
+    try:
+        fault_in_treatment(rt, "tracker", lambda: rt.kill("tracker"), "realtime", 1000, TABLE, after_burns=2,
+                           scenario="phantom")
+    finally:
+        rt.session_config(FAULTS_CONFIG)
+    rt.respawn("tracker")
+    rt.ready(["tracker"])
 
 
 def test_recorder_killed(rt):
