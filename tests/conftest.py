@@ -12,6 +12,11 @@ sys.path.insert(0, str(ROOT))
 
 from orchestrator.cli.launcher import Launcher, free_port  # noqa: E402
 
+# Real-process sessions here store camera frames raw: the default lossless WebP costs the recorder ~20 %
+# of a session's CPU. The formats have their own tests (tests/recorder, tests/vision/test_vision_reprocess),
+# and the phantom session (tests/tracker/test_tracker_session.py) records with the default.
+os.environ.setdefault("MICRON_RECORD_FRAMES", "raw")
+
 
 @pytest.fixture
 def endpoint(monkeypatch) -> str:

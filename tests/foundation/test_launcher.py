@@ -57,11 +57,12 @@ def test_up_heartbeats_rejects_and_stops_cleanly(endpoint, tmp_path):
     env = dict(os.environ, MICRON_ZENOH_CONNECT=endpoint, MICRON_ZENOH_LISTEN=endpoint)
     up = subprocess.Popen([str(ROOT / ".venv/bin/micron") if (ROOT / ".venv/bin/micron").exists() else sys.executable,
                            *([] if (ROOT / ".venv/bin/micron").exists() else ["-m", "orchestrator.cli"]),
-                           "up", "--endpoint", endpoint], env=env, cwd=ROOT,
+                           "up", "--endpoint", endpoint, "--timeout", "90"], env=env, cwd=ROOT,
                           stdout=open(tmp_path / "up.log", "wb"), stderr=subprocess.STDOUT)
     try:
         beats: dict[str, dict] = {}
-        deadline = time.monotonic() + 45
+        # `up` waits 20 s for heartbeats unless told; on a loaded machine nine services start slower
+        deadline = time.monotonic() + 100
         password = ROOT / ".micron" / "identities" / "orchestrator" / "password"
         while not password.exists() and time.monotonic() < deadline:   # `micron up` makes it as it starts
             time.sleep(0.1)

@@ -94,16 +94,16 @@ def test_abort_from_phase_disables_the_laser_first(rig, phase):
     t_abort = time.monotonic()
     cmd("abort")
     assert watch.wait(lambda: watch.phase(out) == "aborted", 30), f"not aborted: {watch.phase(out)}"
-    with watch.lock:
-        mine = [e for t, e in watch.permits if t >= t_abort]
     # the orchestrator withdraws the permit (at most a renewal already in flight before it), and never
-    # permits again
-    withdrawn = [i for i, e in enumerate(mine) if not e.permitted]
-    assert withdrawn, f"no permit withdrawal after the abort: {mine}"
-    assert withdrawn[0] <= 1 and all(not e.permitted for e in mine[withdrawn[0]:]), mine
+    # permits again; the withdrawal travels on its own key, so it may come after the phase
+    mine = lambda: [e for t, e in list(watch.permits) if t >= t_abort]
+    assert watch.wait(lambda: any(not e.permitted for e in mine()), 10), f"no permit withdrawal after the abort: {mine()}"
     # the device goes disarmed and stays so, whatever a controller still in flight asks for
     assert watch.wait(lambda: any(t > t_abort and not d.laser_armed for t, d in list(watch.devices)), 10)
     time.sleep(1.5)
+    permits = mine()
+    withdrawn = [i for i, e in enumerate(permits) if not e.permitted]
+    assert withdrawn[0] <= 1 and all(not e.permitted for e in permits[withdrawn[0]:]), permits
     with watch.lock:
         statuses = [d for t, d in watch.devices if t > t_abort]
     first = next(i for i, d in enumerate(statuses) if not d.laser_armed)

@@ -10,7 +10,7 @@ from orchestrator.cli.launcher import free_port
 from protocol import messages as m
 from services.recorder import reading
 from orchestrator.bench import tracker_check as evaluate
-from tests.e2e_helpers import micron, short_pattern
+from tests.e2e_helpers import ROOT, micron, short_pattern
 
 pytestmark = pytest.mark.slow
 
@@ -18,7 +18,10 @@ pytestmark = pytest.mark.slow
 def test_phantom_session_end_to_end(tmp_path):
     out = tmp_path / "run"
     ep = f"tcp/127.0.0.1:{free_port()}"
-    env = dict(os.environ, MICRON_ZENOH_CONNECT=ep, MICRON_ZENOH_LISTEN=ep)
+    # the quick calibration (the tracker's part starts after the plan), and the default frame format:
+    # this is the suite's one session that records frames as a user's would
+    env = dict(os.environ, MICRON_ZENOH_CONNECT=ep, MICRON_ZENOH_LISTEN=ep, MICRON_RECORD_FRAMES="webp",
+               MICRON_SESSION_CONFIG=str(ROOT / "configs" / "session-quick.yaml"))
     pattern = short_pattern(tmp_path / "targets.json")
     proc = micron("session", "--scenario", "phantom", "--threshold-um", "100", "--seed", "2", "--pattern", str(pattern),
                   "--out", str(out), "--endpoint", ep, "--quiet", env=env)
@@ -33,20 +36,25 @@ def test_phantom_session_end_to_end(tmp_path):
     assert s["mean_um"] < 150, s
 
     # one tracker pose for every left frame (the controller waits for them in lockstep)
-    lefts, poses = set(), {}
+    lefts, poses, encodings = set(), {}, set()
     for rec in reading.messages(out / "session.mcap",
                                 topics=lambda t: t.endswith("device/camera/left") or t.endswith("tracker/pose")):
         if rec.topic.endswith("tracker/pose"):
             p = protocol.decode(rec.data, m.TrackerPose, rec.topic)
             poses[p.seq] = p
         else:
-            lefts.add(protocol.decode(rec.data, m.CameraFrame, rec.topic).seq)
+            frame = protocol.decode(rec.data, m.CameraFrame, rec.topic)
+            lefts.add(frame.seq)
+            encodings.add(frame.encoding)
     # (the recording may stop between a frame and its answer: only the last one may be missing)
     missing = sorted(q for q in lefts if q not in poses and q < max(lefts))
-    assert len(lefts) > 300 and not missing, missing[:10]
+    print(f"phantom: {s}, {len(lefts)} left frames")
+    assert len(lefts) > 200 and not missing, missing[:10]
+    assert "webp" in encodings, encodings          # the default format (a backlogged frame is stored raw)
 
     # and over the treatment the targets moved by T_3d follow the true eye
     ev = evaluate.session(out)
+    print(f"tracker: {ev}")
     assert ev["frames_after_plan"] >= 5
     assert ev["healthy_after_plan"] >= ev["frames_after_plan"] - 2
     assert ev["3d_rms_um"] < 50.0, ev
