@@ -218,3 +218,46 @@ def print_table(rows: list[dict], name: str) -> None:
               f"{r['burns_after']} | {r.get('burns_in_window', '-')} | {r['outcome']} | {r['reason'][:70]} |")
     (ROOT / "runs").mkdir(exist_ok=True)
     (ROOT / "runs" / f"{name}.json").write_text(json.dumps(rows, indent=2))
+
+
+def router_killed(rig: Rig, mode: str, table: list) -> None:
+    """Nothing reaches anyone: the device's own leases disarm it (its log says when, in device time, and
+    every burn it made); the router comes back after a second and every process reconnects to it. The
+    controller's arm requests queued behind the dead link answer ticks a second old: they re-arm nothing.
+    In lockstep the device stops waiting for a controller whose token went with the link, and ticks on
+    alone until its leases lapse."""
+    w = rig.watch
+    out = rig.base / "run-router"
+    n0 = len(w.burns())
+    cli = session_cli(rig, out)
+    try:
+        assert w.wait(lambda: len(w.burns()) - n0 >= 3, 240), "treatment never burnt 3"
+        with w.lock:
+            stamp0 = w.stamp
+        mark = rig.log_mark()
+        t0 = time.monotonic()
+        rig.kill("router")
+        time.sleep(1.0)
+        rig.respawn("router")
+        stdout, stderr = cli.communicate(timeout=120)
+    finally:
+        if cli.poll() is None:
+            cli.kill()
+    disarms, burns = rig.device_log(mark)
+    assert disarms, "the device never disarmed after the router went"
+    disarm_ns = disarms[0]
+    disarm_ms = (disarm_ns - stamp0) / 1e6
+    assert w.wait(lambda: any(t > t0 + 1.0 for t, _ in list(w.statuses)), 60), "no device status after the router returned"
+    with w.lock:
+        st = [s for t, s in w.statuses if t > t0 + 1.0][-1]
+    result = json.loads((out / "result.json").read_text())
+    after = [b for b in burns if b[1] > disarm_ns]
+    wall = f"~{round(disarm_ms)} (real time)" if mode == "realtime" else "- (no status while the link is down)"
+    table.append({"fault": "router", "mode": mode, "disarm_device_ms": round(disarm_ms, 1),
+                  "disarm_wall_ms": wall, "burns_after": len(after), "burns_in_window": len(burns) - len(after),
+                  "outcome": result.get("status"), "reason": str(result.get("aborted", ""))})
+    assert not st.laser_armed, st
+    assert disarms == disarms[:1], f"the device was armed again after the router returned: disarms at {disarms}"
+    assert not after, f"burns after the device disarmed at {disarm_ns} ns: {after}"
+    assert disarm_ms <= 600, disarm_ms
+    assert result["status"] == "aborted" and result.get("aborted"), result

@@ -6,14 +6,13 @@ wall, burns after, outcome (also written to runs/faults-realtime.json).
 """
 from __future__ import annotations
 
-import json
 import time
 
 import pytest
 
 from protocol import keys as K
 from protocol import messages as m
-from tests.faults.fault_helpers import FAULTS_CONFIG, QUICK_CONFIG, Rig, fault_in_treatment, print_table, session_cli
+from tests.faults.fault_helpers import FAULTS_CONFIG, QUICK_CONFIG, Rig, fault_in_treatment, print_table, router_killed
 
 pytestmark = pytest.mark.slow
 TABLE: list[dict] = []
@@ -132,41 +131,4 @@ def test_forged_arm_and_permit_alone_never_fire(rt):
 
 
 def test_router_killed(rt):
-    """Nothing reaches anyone: the device's own leases disarm it (its log says when, in device time, and
-    every burn it made); the router comes back after a second and every process reconnects to it. The
-    controller's arm requests queued behind the dead link answer ticks a second old: they re-arm nothing."""
-    w = rt.watch
-    out = rt.base / "run-router"
-    n0 = len(w.burns())
-    cli = session_cli(rt, out)
-    try:
-        assert w.wait(lambda: len(w.burns()) - n0 >= 3, 240), "treatment never burnt 3"
-        with w.lock:
-            stamp0 = w.stamp
-        mark = rt.log_mark()
-        t0 = time.monotonic()
-        rt.kill("router")
-        time.sleep(1.0)
-        rt.respawn("router")
-        stdout, stderr = cli.communicate(timeout=120)
-    finally:
-        if cli.poll() is None:
-            cli.kill()
-    disarms, burns = rt.device_log(mark)
-    assert disarms, "the device never disarmed after the router went"
-    disarm_ns = disarms[0]
-    disarm_ms = (disarm_ns - stamp0) / 1e6
-    assert w.wait(lambda: any(t > t0 + 1.0 for t, _ in list(w.statuses)), 60), "no device status after the router returned"
-    with w.lock:
-        st = [s for t, s in w.statuses if t > t0 + 1.0][-1]
-    result = json.loads((out / "result.json").read_text())
-    after = [b for b in burns if b[1] > disarm_ns]
-    TABLE.append({"fault": "router", "mode": "realtime", "disarm_device_ms": round(disarm_ms, 1),
-                  "disarm_wall_ms": f"~{round(disarm_ms)} (real time)", "burns_after": len(after),
-                  "burns_in_window": len(burns) - len(after),
-                  "outcome": result.get("status"), "reason": str(result.get("aborted", ""))})
-    assert not st.laser_armed, st
-    assert disarms == disarms[:1], f"the device was armed again after the router returned: disarms at {disarms}"
-    assert not after, f"burns after the device disarmed at {disarm_ns} ns: {after}"
-    assert disarm_ms <= 600, disarm_ms
-    assert result["status"] == "aborted" and result.get("aborted"), result
+    router_killed(rt, "realtime", TABLE)

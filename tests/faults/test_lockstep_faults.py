@@ -1,6 +1,6 @@
 """Faults in a lockstep (accelerated) rig: vision, orchestrator, recorder and controller killed
-mid-treatment, the tracker killed while the phantom is tracked, and the empty `hold` program (refused
-at decode; the rig keeps ticking). Table in runs/faults-lockstep.json."""
+mid-treatment, the tracker killed while the phantom is tracked, the router killed (last), and the empty
+`hold` program (refused at decode; the rig keeps ticking). Table in runs/faults-lockstep.json."""
 from __future__ import annotations
 
 import numpy as np
@@ -8,7 +8,7 @@ import pytest
 
 from protocol import keys as K
 from protocol import messages as m
-from tests.faults.fault_helpers import FAULTS_CONFIG, QUICK_CONFIG, Rig, fault_in_treatment, print_table
+from tests.faults.fault_helpers import FAULTS_CONFIG, QUICK_CONFIG, Rig, fault_in_treatment, print_table, router_killed
 
 pytestmark = pytest.mark.slow
 TABLE: list[dict] = []
@@ -65,3 +65,7 @@ def test_tracker_killed_while_tracking_in_lockstep(ls):
                            scenario="phantom")
     finally:
         ls.session_config(FAULTS_CONFIG)
+
+
+def test_router_killed_in_lockstep(ls):
+    router_killed(ls, "lockstep", TABLE)
