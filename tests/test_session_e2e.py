@@ -16,7 +16,7 @@ def run(tmp_path, name: str, *extra: str):
     out = tmp_path / name
     ep = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, MICRON_ZENOH_CONNECT=ep, MICRON_ZENOH_LISTEN=ep,
-               MICRON_SESSION_CONFIG=str(ROOT / "configs" / "session-quick.yaml"))
+               MICRON_SESSION_CONFIG=str(ROOT / "tests" / "session-short.yaml"))
     pattern = short_pattern(tmp_path / "targets.json")
     proc = micron("session", "--scenario", "clamped", "--threshold-um", "100", "--seed", "3", "--pattern", str(pattern),
                   "--out", str(out), "--endpoint", ep, "--quiet", *extra, env=env)
@@ -29,7 +29,7 @@ def test_short_session_end_to_end_is_deterministic(tmp_path):
     out, result, stdout = run(tmp_path, "a")
     s = result["summary"]
     assert s["planned"] == 4 and s["burnt"] == 4
-    # within the threshold plus the spread (the quick calibration leaves up to ~70 um of offset error)
+    # within the threshold plus the spread (a short calibration leaves up to ~70 um of offset error)
     assert s["mean_um"] < 100 + 70 and s["max_um"] < 200
     assert result["image_summary"]["burnt"] == 4
     assert abs(result["image_summary"]["mean_um"] - s["mean_um"]) < 15

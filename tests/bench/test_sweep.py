@@ -59,7 +59,7 @@ def test_sweep_on_a_dask_cluster_resumes_and_reports_failures(tmp_path):
                                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env, cwd=ROOT))
         grid = tmp_path / "grid.yaml"
         grid.write_text(f"scenarios: [clamped, nosuch]\nthresholds_um: [100]\nseeds: [3, 4]\n"
-                        f"session_config: {ROOT / 'configs' / 'session-quick.yaml'}\n"
+                        f"session_config: {ROOT / 'tests' / 'session-short.yaml'}\n"
                         f"pattern: {short_pattern(tmp_path / 'targets.json')}\ntimeout_s: 1500\n")
         out = tmp_path / "sw"
         args = [sys.executable, "-m", "orchestrator.cli", "bench", "sweep", str(grid), "--scheduler", addr,

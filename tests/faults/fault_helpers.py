@@ -27,7 +27,7 @@ RIG = ["hardware_sim", "vision", "tracker", "controller", "orchestrator", "recor
 
 # the fault sessions' short calibration burns the clamped slide, but a tracked phantom never came under the
 # threshold after it; the phantom's fault runs on the quick session's calibration
-FAULTS_CONFIG = Path(__file__).with_name("session-faults.yaml")
+FAULTS_CONFIG = ROOT / "tests" / "session-short.yaml"
 QUICK_CONFIG = ROOT / "configs" / "session-quick.yaml"
 
 
