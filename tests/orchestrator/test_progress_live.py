@@ -43,7 +43,7 @@ def rig(tmp_path_factory):
     ep = f"tcp/127.0.0.1:{free_port()}"
     env = {**os.environ, "MICRON_ZENOH_CONNECT": ep, "MICRON_ZENOH_LISTEN": ep,
            "MICRON_WEB_PORT": str(free_port()), "MICRON_FOXGLOVE_PORT": str(free_port()),
-           "MICRON_SESSION_CONFIG": str(ROOT / "configs" / "session-quick.yaml")}
+           "MICRON_SESSION_CONFIG": str(ROOT / "tests" / "session-short.yaml")}
     env.pop("MICRON_PROGRESS", None)
     saved = dict(os.environ)
     os.environ.update(env)
