@@ -261,3 +261,14 @@ def router_killed(rig: Rig, mode: str, table: list) -> None:
     assert not after, f"burns after the device disarmed at {disarm_ns} ns: {after}"
     assert disarm_ms <= 600, disarm_ms
     assert result["status"] == "aborted" and result.get("aborted"), result
+
+
+def tracker_killed(rig: Rig, mode: str, table: list) -> None:
+    """The tracker killed while the phantom is tracked: the phantom's eye moves and the plan moves with the
+    tracker's eye pose, so without it nothing may fire. On the quick calibration (see QUICK_CONFIG)."""
+    rig.session_config(QUICK_CONFIG)
+    try:
+        fault_in_treatment(rig, "tracker", lambda: rig.kill("tracker"), mode, 1000, table, after_burns=2,
+                           scenario="phantom")
+    finally:
+        rig.session_config(FAULTS_CONFIG)

@@ -12,7 +12,7 @@ import pytest
 
 from protocol import keys as K
 from protocol import messages as m
-from tests.faults.fault_helpers import FAULTS_CONFIG, QUICK_CONFIG, Rig, fault_in_treatment, print_table, router_killed
+from tests.faults.fault_helpers import Rig, fault_in_treatment, print_table, router_killed, tracker_killed
 
 pytestmark = pytest.mark.slow
 TABLE: list[dict] = []
@@ -59,13 +59,7 @@ def test_controller_killed(rt):
 
 
 def test_tracker_killed_while_tracking(rt):
-    # the phantom's eye moves and the plan moves with the tracker's eye pose: without it nothing may fire
-    rt.session_config(QUICK_CONFIG)
-    try:
-        fault_in_treatment(rt, "tracker", lambda: rt.kill("tracker"), "realtime", 1000, TABLE, after_burns=2,
-                           scenario="phantom")
-    finally:
-        rt.session_config(FAULTS_CONFIG)
+    tracker_killed(rt, "realtime", TABLE)
     rt.respawn("tracker")
     rt.ready(["tracker"])
 

@@ -8,7 +8,7 @@ import pytest
 
 from protocol import keys as K
 from protocol import messages as m
-from tests.faults.fault_helpers import FAULTS_CONFIG, QUICK_CONFIG, Rig, fault_in_treatment, print_table, router_killed
+from tests.faults.fault_helpers import Rig, fault_in_treatment, print_table, router_killed, tracker_killed
 
 pytestmark = pytest.mark.slow
 TABLE: list[dict] = []
@@ -58,13 +58,7 @@ def test_controller_killed_in_lockstep(ls):
 
 
 def test_tracker_killed_while_tracking_in_lockstep(ls):
-    # the phantom's eye moves and the plan moves with the tracker's eye pose: without it nothing may fire
-    ls.session_config(QUICK_CONFIG)
-    try:
-        fault_in_treatment(ls, "tracker", lambda: ls.kill("tracker"), "lockstep", 1000, TABLE, after_burns=2,
-                           scenario="phantom")
-    finally:
-        ls.session_config(FAULTS_CONFIG)
+    tracker_killed(ls, "lockstep", TABLE)
 
 
 def test_router_killed_in_lockstep(ls):
