@@ -66,13 +66,17 @@ class CameraFrame(Message):
     camera: str = F("str", choices=("left", "right"))
     width_px: int = F("int", unit="px")
     height_px: int = F("int", unit="px")
-    encoding: str = F("str", choices=("bgr8", "jpeg", "png", "webp"),
-                      doc="bgr8: raw rows of B,G,R bytes; jpeg: a JPEG file; png, webp: a lossless PNG or WebP file")
+    encoding: str = F("str", choices=("bgr8", "jpeg", "png", "webp", "h264"),
+                      doc="bgr8: raw rows of B,G,R bytes; jpeg: a JPEG file; png, webp: a lossless PNG or WebP file; "
+                          "h264: one H.264 access unit (Annex B) of the camera's stream, recordings only")
     data: bytes = F("bytes", doc="the pixels")
 
     def image(self) -> np.ndarray:
         if self.encoding == "bgr8":
             return np.frombuffer(self.data, np.uint8).reshape(self.height_px, self.width_px, 3)
+        if self.encoding == "h264":
+            raise ValueError("an h264 frame decodes only within its stream: read the recording through "
+                             "services.recorder.reading, which decodes it")
         import cv2
         return cv2.imdecode(np.frombuffer(self.data, np.uint8), cv2.IMREAD_COLOR)
 

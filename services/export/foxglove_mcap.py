@@ -1,5 +1,6 @@
 """Transcode a recording (msgpack channels) into one Foxglove reads: JSON with JSON schemas, and
-the cameras as `foxglove.CompressedImage` (protobuf, Foxglove's own schema from foxglove-sdk), and
+the cameras as `foxglove.CompressedImage` (protobuf, Foxglove's own schema from foxglove-sdk), or as
+`foxglove.CompressedVideo` (format h264) when they were recorded in the recorder's video mode, and
 the 3D scene (services/foxglove/scene.py): `<ns>/3d/transforms` (FrameTransforms), `<ns>/3d/scene`
 (SceneUpdate) and `<ns>/camera/<side>/calibration` (CameraCalibration), stamped at the log time
 of the message that changed them, as the images are.
@@ -33,8 +34,10 @@ from services.foxglove.scene import topics as scene_topics
 from services.recorder import reading
 
 IMAGE_SCHEMA = "foxglove.CompressedImage"
+VIDEO_SCHEMA = "foxglove.CompressedVideo"
 # Foxglove's own schemas (protobuf) this export writes: the images and the 3D scene
-PROTOBUF = {IMAGE_SCHEMA: fm.CompressedImage, "foxglove.FrameTransforms": fm.FrameTransforms,
+PROTOBUF = {IMAGE_SCHEMA: fm.CompressedImage, VIDEO_SCHEMA: fm.CompressedVideo,
+            "foxglove.FrameTransforms": fm.FrameTransforms,
             "foxglove.SceneUpdate": fm.SceneUpdate, "foxglove.CameraCalibration": fm.CameraCalibration}
 LIBRARY = f"micron-export/{protocol.__version__}"
 
@@ -96,6 +99,12 @@ def convert(topic: str, payload: bytes, log_time_ns: int, jpeg_quality: int) -> 
             raise DecodeError(topic, "<message>", f"expected a map, got {type(obj).__name__}")
         return jsonview.UNKNOWN, jsonview.dumps(jsonview.plain(obj))
     msg = cls.from_wire(obj, topic)
+    if isinstance(msg, m.CameraFrame) and msg.encoding == "h264":
+        # the recorder's video mode: its access units as they are (Annex B, one frame each, an IDR
+        # with its SPS and PPS every second, no B-frames: what CompressedVideo asks for)
+        vid = fm.CompressedVideo(timestamp=_timestamp(log_time_ns), frame_id=f"camera_{msg.camera}",
+                                 data=bytes(msg.data), format="h264")
+        return VIDEO_SCHEMA, vid.encode()
     if isinstance(msg, m.CameraFrame):
         fmt = msg.encoding if msg.encoding in ("png", "webp") else "jpeg"
         try:
@@ -133,7 +142,7 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality
             prefix = (src_info.namespace or keys.namespace()) + "/"
             scene = FoxgloveScene(prefix[:-1])
             names = {t: f"foxglove.{cls.__name__}" for t, cls in scene_topics(prefix[:-1]).items()}
-            for n_read, rec in enumerate(reading.messages(src), 1):
+            for n_read, rec in enumerate(reading.messages(src, video="keep"), 1):
                 if on_progress is not None and n_read % 200 == 0:   # a callback per message would cost
                     on_progress(n_read, total)
                 try:
@@ -151,9 +160,10 @@ def export_foxglove(src: str | os.PathLike, dst: str | os.PathLike, jpeg_quality
                 w.add_message(cid, log_time=rec.log_time_ns, publish_time=rec.publish_time_ns, data=data,
                               sequence=rec.sequence)
                 stats.messages += 1
-                stats.images += schema_name == IMAGE_SCHEMA
+                is_image = schema_name in (IMAGE_SCHEMA, VIDEO_SCHEMA)
+                stats.images += is_image
                 rel = rec.topic[len(prefix):]
-                first_frame = schema_name == IMAGE_SCHEMA and rel.rsplit("/", 1)[-1] not in scene.scene.image_size
+                first_frame = is_image and rel.rsplit("/", 1)[-1] not in scene.scene.image_size
                 if rec.topic.startswith(prefix) and (rel in SCENE_KEYS or first_frame):
                     # the 3D scene from the same message (decoded again: the view above is per key);
                     # of the frames only each camera's first, for the image size

@@ -1,4 +1,5 @@
-"""Camera frames stored losslessly compressed: raw bgr8 frames re-encoded as WebP (lossless) or PNG.
+"""Camera frames stored compressed: raw bgr8 frames re-encoded as WebP (lossless, the default) or PNG,
+or, opt-in, as H.264 video (lossy, ~1/20 of WebP's bytes: services/recorder/video.py).
 
 The recorder does it, not the device: encoding at the device would put ~30 ms per frame on the
 lockstep's critical path and make vision, the tracker and the monitors decode every frame; here only
@@ -15,6 +16,8 @@ simulated second, as much as the device itself; when the encoders fall behind by
 not lost). The encoder threads keep the recorder's priority: a thread at nice +10 that holds the GIL can stall
 the recorder's own thread on a loaded machine (priority inversion); with niced encoders the recorder
 twice missed the launcher's 8 s between SIGTERM and SIGKILL in real-time runs where a raw one did not.
+Video frames of one camera are coded in order on that camera's own thread (a stream's frames depend on
+each other); a frame that goes raw is simply not in the stream, which stays whole.
 """
 from __future__ import annotations
 
@@ -31,7 +34,7 @@ import numpy as np
 import protocol
 from protocol import messages as m
 
-FORMATS = ("webp", "png", "raw")
+FORMATS = ("webp", "png", "raw", "video")   # video: lossy H.264, one stream per camera (video.py)
 DEFAULT_FORMAT = "webp"
 CAMERA_KEYS = ("device/camera/left", "device/camera/right")
 PNG_LEVEL = 1        # zlib level: 3 gains 7 % in size for twice the time
@@ -81,23 +84,45 @@ class OrderedEncoder:
 
     def __init__(self, fmt: str, write: Callable[[str, bytes, int], None], workers: int = 2, max_backlog: int = 32):
         if fmt not in FORMATS or fmt == "raw":
-            raise ValueError(f"frame format {fmt!r}: one of png, webp")
+            raise ValueError(f"frame format {fmt!r}: one of png, webp, video")
         self.fmt, self.write, self.max_backlog = fmt, write, max_backlog
+        self.workers = workers
+        self.video = None
+        if fmt == "video":
+            from services.recorder.video import FrameVideo
+            self.video = FrameVideo()
+        # a video stream is coded frame after frame: one thread per camera (key), made on first use
+        self.pools: dict[str, ThreadPoolExecutor] = {}
         self.pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="frame-encoder")
         self.queue: deque[tuple[str, Future | bytes, int, bytes]] = deque()
         self.pending_frames = 0
         self.stats = FrameStats()
 
+    def _pool(self, key: str) -> ThreadPoolExecutor:
+        if self.video is None:
+            return self.pool
+        pool = self.pools.get(key)
+        if pool is None:
+            pool = self.pools[key] = ThreadPoolExecutor(max_workers=1, thread_name_prefix="video-encoder")
+        return pool
+
+    def new_streams(self) -> None:
+        """The next frames start new video streams (a new file opens with a keyframe); call when drained."""
+        if self.video is not None:
+            self.video.reset()
+
     def _encode(self, key: str, payload: bytes) -> bytes | None:
         t = time.thread_time()
         try:
+            if self.video is not None:
+                return self.video.encode_frame(payload, key)
             return encode_frame(payload, self.fmt, key)
         finally:
             self.stats.cpu_s += time.thread_time() - t   # += on a float from two threads: a statistic only
 
     def submit(self, key: str, payload: bytes, recv_ns: int, frame: bool) -> None:
         if frame and self.pending_frames < self.max_backlog:
-            self.queue.append((key, self.pool.submit(self._encode, key, payload), recv_ns, payload))
+            self.queue.append((key, self._pool(key).submit(self._encode, key, payload), recv_ns, payload))
             self.pending_frames += 1
         else:
             if frame:
@@ -152,3 +177,5 @@ class OrderedEncoder:
     def close(self) -> None:
         self.drain()
         self.pool.shutdown(wait=True)
+        for pool in self.pools.values():
+            pool.shutdown(wait=True)

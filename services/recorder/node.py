@@ -11,7 +11,7 @@ clock, taken on the zenoh thread) and written as they came. Only `session/state`
 open and close session files. Keys the filter refuses are dropped on the zenoh thread, before the
 queue. Environment (for `micron up` / compose): MICRON_RECORD_OUT, MICRON_RECORD_KEYS and
 MICRON_RECORD_EXCLUDE (comma-separated key expressions), MICRON_RECORD_SKIP_LIVENESS=1,
-MICRON_RECORD_COMPRESSION, MICRON_RECORD_FRAMES (webp, png or raw: how camera frames are stored).
+MICRON_RECORD_COMPRESSION, MICRON_RECORD_FRAMES (webp, png, raw or video: how camera frames are stored).
 MICRON_RECORD_COMPRESSION. A failed write (a full disk) is counted and published at once on
 `recorder/status` (stats.write_errors, stats.error): the orchestrator aborts the session on it.
 MICRON_RECORD_FAIL_WHEN=PATH injects that fault while PATH exists (fault tests).

@@ -139,10 +139,24 @@ class StreamScan:
 
 
 def messages(path: str | os.PathLike, topics: TopicFilter | None = None, log_time_order: bool = True,
-             start_ns: int | None = None) -> Iterator[Record]:
+             start_ns: int | None = None, video: str = "decode") -> Iterator[Record]:
     """Every message (of the topics `topics` accepts, logged at or after `start_ns`), in log-time order
     when the file is complete, in file order (which is receive order for this recorder) when it was
-    cut short. A complete file skips the chunks before `start_ns` without reading them."""
+    cut short. A complete file skips the chunks before `start_ns` without reading them.
+    Frames recorded as H.264 (the recorder's video mode) come back decoded, as bgr8 CameraFrames, so
+    callers see pixels whatever the mode; frames before a stream's first keyframe (reading from
+    `start_ns` between two) are left out. `video="keep"`: the access units as stored."""
+    if video not in ("decode", "keep"):
+        raise ValueError(f"video {video!r}: decode or keep")
+    records = _messages(path, topics, log_time_order, start_ns)
+    if video == "decode":
+        from services.recorder.video import decoded
+        records = decoded(records)
+    yield from records
+
+
+def _messages(path: str | os.PathLike, topics: TopicFilter | None, log_time_order: bool,
+              start_ns: int | None) -> Iterator[Record]:
     path = Path(path)
     _check_magic(path)
     if _has_footer(path):

@@ -107,6 +107,7 @@ class Recorder:
             return
         if self.encoder is not None:
             self.encoder.drain()
+            self.encoder.new_streams()
         rec, self.rec, self.session_dir = self.rec, None, None
         try:
             rec.close()

@@ -99,3 +99,78 @@ def test_a_closing_file_does_not_wait_for_queued_frames(tmp_path):
     assert len(got) == 20
     assert all(np.array_equal(protocol.decode(r.data, m.CameraFrame).image(),
                               protocol.decode(p, m.CameraFrame).image()) for r, p in zip(got, frames))
+
+
+def _record_video(path, n, session_starts=()):
+    """`n` left and right frames (and a pose between) through a video-mode recorder; a new file where
+    `session_starts` says (the session recorder's file change)."""
+    from services.recorder import video as vid
+    rec = Recorder(NS, out=path, frames="video")
+    sent = []
+    for i in range(n):
+        if i in session_starts:
+            rec.encoder.wait_idle()
+            rec.encoder.drain()
+            rec.encoder.new_streams()
+        for cam in ("left", "right"):
+            f = _frame(i, cam)
+            sent.append(f)
+            rec.on_sample(key(f"device/camera/{cam}"), f.encode(), T0_NS + 10 * i + (cam == "right"))
+        rec.on_sample(key("device/asap/pose"), pose(i, i).encode(), T0_NS + 10 * i + 2)
+    rec.encoder.wait_idle()
+    rec.close()
+    return rec.stats(), sent, vid
+
+
+def test_video_frames_are_one_h264_stream_per_camera_read_back_as_pixels(tmp_path):
+    path = tmp_path / "v.mcap"
+    st, sent, vid = _record_video(path, 6, session_starts=(4,))
+    assert (st["frames_encoded"], st["frames_stored_raw"]) == (12, 0)
+    kept = [protocol.decode(r.data, m.CameraFrame) for r in reading.messages(path, video="keep")
+            if "camera" in r.topic]
+    assert [f.encoding for f in kept] == ["h264"] * 12
+    # each access unit in Annex B; an IDR with its SPS and PPS opens each camera's stream, and again
+    # where the streams were started anew
+    keyframes = [(f.camera, f.seq) for f in kept if vid.is_keyframe(f.data)]
+    assert keyframes == [("left", 0), ("right", 0), ("left", 4), ("right", 4)]
+    assert all({7, 8, 5} <= set(vid.nal_types(f.data)) for f in kept if vid.is_keyframe(f.data))
+    assert all(f.data.startswith(b"\x00\x00\x00\x01") for f in kept)
+    with pytest.raises(ValueError, match="within its stream"):
+        kept[0].image()
+    got = list(reading.messages(path))
+    frames = [protocol.decode(r.data, m.CameraFrame) for r in got if "camera" in r.topic]
+    assert [r.topic.rsplit("/", 1)[1] for r in got] == ["left", "right", "pose"] * 6      # order kept
+    assert [(f.camera, f.seq, f.encoding) for f in frames] == [(f.camera, f.seq, "bgr8") for f in sent]
+    for a, b in zip(sent, frames):   # lossy (the noise is filtered out), but the gradient is kept
+        diff = a.image().astype(float) - b.image().astype(float)
+        assert np.abs(diff).mean() < 4 and np.abs(diff.mean(axis=0)).max() < 2.5
+    # a reader starting between two keyframes leaves the frames before the next one out
+    start = next(r.log_time_ns for r in got if r.topic.endswith("left") and
+                 protocol.decode(r.data, m.CameraFrame).seq == 2)
+    later = [protocol.decode(r.data, m.CameraFrame).seq for r in reading.messages(path, start_ns=start)
+             if "camera" in r.topic]
+    assert later == [4, 4, 5, 5]
+
+
+def test_foxglove_export_writes_recorded_video_as_compressed_video(tmp_path):
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from services.export.foxglove_mcap import export_foxglove
+    src, dst = tmp_path / "v.mcap", tmp_path / "f.mcap"
+    _, sent, vid = _record_video(src, 3)
+    stats = export_foxglove(src, dst)
+    assert stats.images == 6 and not stats.skipped
+    with open(dst, "rb") as fh:
+        got = [(sch.name, msg) for sch, _, _, msg in make_reader(fh, decoder_factories=[DecoderFactory()])
+               .iter_decoded_messages(topics=[key("device/camera/left"), key("device/camera/right")])]
+    videos = [msg for name, msg in got if name == "foxglove.CompressedVideo"]
+    assert len(videos) == 6 and {v.format for v in videos} == {"h264"}
+    assert [v.frame_id for v in videos] == ["camera_left", "camera_right"] * 3
+    assert vid.is_keyframe(videos[0].data) and 7 in vid.nal_types(videos[0].data)
+    assert not any(name == "foxglove.CompressedImage" for name, _ in got)
+    # the exported access units decode, in order, to the recorded frames
+    dec = vid.StreamDecoder()
+    left = [dec.decode(v.data) for v in videos if v.frame_id == "camera_left"]
+    assert all(img is not None and img.shape == (60, 80, 3) for img in left)
+    assert np.abs(left[-1].astype(float) - sent[-2].image()).mean() < 4

@@ -292,3 +292,29 @@ def test_reprocess_on_compressed_frames_equals_raw(recording, tmp_path, fmt):
     want, have = rp.reprocess(recording), rp.reprocess(out)
     assert have.passed and dataclasses.asdict(have.vision) == dataclasses.asdict(want.vision)
     assert dataclasses.asdict(have.tracker) == dataclasses.asdict(want.tracker)
+
+
+def test_reprocess_on_video_frames_is_within_its_tolerance(recording, tmp_path):
+    """The recorder's video mode (lossy H.264): the reprocess finds the recorded beams and tips
+    again within 0.1 px, the tolerance docs/performance.md states for it, at a fraction of the bytes."""
+    from services.recorder.service import Recorder
+    out = tmp_path / "video.mcap"
+    rec = Recorder(NS, out=out, frames="video")
+    rec.encoder.max_backlog = 1000
+    raw = list(reading.messages(recording))
+    for r in raw:
+        rec.on_sample(r.topic, r.data, r.log_time_ns)
+    rec.encoder.wait_idle()
+    rec.close()
+    st = rec.stats()
+    n = CAL_FRAMES + TREAT_FRAMES
+    assert st["frames_encoded"] == 2 * n and st["frames_stored_raw"] == 0
+    assert st["frame_bytes_out"] < 0.05 * st["frame_bytes_in"]
+    r = rp.reprocess(out, tolerance_px=0.1)
+    v = r.vision
+    assert (v.pairs, v.compared, v.without_recorded) == (n, n, 0)
+    assert v.beam_valid_mismatch == v.tip_valid_mismatch == v.calibrated_mismatch == 0
+    assert v.beam_left_px.n >= 8 and v.beam_left_px.max <= 0.1 and v.beam_right_px.max <= 0.1
+    assert v.tip_left_px.n >= n - 2 and v.tip_left_px.max <= 0.1 and v.tip_right_px.max <= 0.1
+    assert r.tracker is not None and r.tracker.lost_mismatch == r.tracker.healthy_mismatch == 0
+    assert r.passed
