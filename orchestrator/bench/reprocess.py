@@ -34,6 +34,7 @@ from services.recorder.mcap_writer import peek
 
 LIMIT_READ_ON = 2000         # records read past --max-frames for the last pairs' results (~2 s of poses)
 DEFAULT_TOLERANCE_PX = 0.05
+VIDEO_TOLERANCE_PX = 0.1     # frames recorded as H.264 (lossy): the figure docs/performance.md states
 PROGRESS_EVERY = 200         # records between progress callbacks (one per record would cost)
 
 
@@ -50,10 +51,11 @@ def _pose_stamp(payload: bytes) -> int | None:
     return peek(payload)[1]
 
 
-def reprocess(path: str | Path, tracker: bool = True, tolerance_px: float = DEFAULT_TOLERANCE_PX,
+def reprocess(path: str | Path, tracker: bool = True, tolerance_px: float | None = None,
               max_frames: int | None = None, on_progress=None) -> ReprocessReport:
     """Re-run vision (and the tracker) on the recording at `path`; see the module's doc.
-    `on_progress(done, total)`: messages read of the file's relevant ones (total 0 when not known)."""
+    `on_progress(done, total)`: messages read of the file's relevant ones (total 0 when not known).
+    `tolerance_px` None: 0.05 px, or 0.1 px for a recording whose frames the recorder stored as video."""
     t0 = time.monotonic()
     path = Path(path)
     if not path.is_file():
@@ -65,6 +67,10 @@ def reprocess(path: str | Path, tracker: bool = True, tolerance_px: float = DEFA
     except Exception as exc:  # a header that does not parse
         raise BadRecording(f"cannot read {path}: {type(exc).__name__}: {exc}") from None
     ns = info.namespace or reading.namespace_of(path)
+    if tolerance_px is None:
+        frames = info.metadata.get("micron", {}).get("frames") or \
+            reading.head_metadata(path).get("micron", {}).get("frames", "")
+        tolerance_px = VIDEO_TOLERANCE_PX if frames == "video" else DEFAULT_TOLERANCE_PX
     rel_of = {f"{ns}/{rel}": rel for rel in RELEVANT}
     has = {rel_of[t] for t in info.channels if t in rel_of}
     if not {"device/camera/left", "device/camera/right"} <= has:

@@ -38,8 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                        "beam validity the same; 1: they differ; 2: the file cannot be reprocessed.")
     r.add_argument("file")
     r.add_argument("--no-tracker", action="store_true", help="re-run vision only")
-    r.add_argument("--tolerance-px", type=float, default=0.05,
-                   help="largest beam position change (either image) still counted the same (default 0.05)")
+    r.add_argument("--tolerance-px", type=float, default=None,
+                   help="largest beam position change (either image) still counted the same (default 0.05; "
+                        "0.1 for a recording made in the recorder's lossy video mode)")
     r.add_argument("--max-frames", type=int, default=None, metavar="N",
                    help="stop after N frame pairs (a long recording's first part); the report says so")
     r.add_argument("--json", default=None, metavar="OUT", help="also write the report as JSON to OUT")

@@ -64,6 +64,7 @@ class Recorder:
         if frames not in fr.FORMATS:
             raise ValueError(f"frames {frames!r}: one of {', '.join(fr.FORMATS)}")
         self.frame_keys = {f"{self.ns}/{k}" for k in fr.CAMERA_KEYS}
+        self.frames_format = frames     # in each file's metadata: readers know a lossy (video) recording
         # frames (and whatever arrives behind them) reach the file through the encoder, in order
         self.encoder = None if frames == "raw" else fr.OrderedEncoder(frames, self._write, workers=encoder_workers)
         self.session_dir: Path | None = None
@@ -85,7 +86,8 @@ class Recorder:
 
     # ------------------------------------------------------------ files
     def _open(self, path: Path, extra: dict[str, str] | None = None) -> None:
-        meta = {"namespace": self.ns, "mode": "file" if self.out else "session", **(extra or {})}
+        meta = {"namespace": self.ns, "mode": "file" if self.out else "session", "frames": self.frames_format,
+                **(extra or {})}
         self.rec = SessionRecorder(path, chunk_size=self.chunk_size, compression=self.compression,
                                    flush_interval_s=self.flush_interval_s, metadata=meta)
         self.files.append(str(path))

@@ -141,9 +141,11 @@ def test_video_frames_are_one_h264_stream_per_camera_read_back_as_pixels(tmp_pat
     frames = [protocol.decode(r.data, m.CameraFrame) for r in got if "camera" in r.topic]
     assert [r.topic.rsplit("/", 1)[1] for r in got] == ["left", "right", "pose"] * 6      # order kept
     assert [(f.camera, f.seq, f.encoding) for f in frames] == [(f.camera, f.seq, "bgr8") for f in sent]
-    for a, b in zip(sent, frames):   # lossy (the noise is filtered out), but the gradient is kept
-        diff = a.image().astype(float) - b.image().astype(float)
-        assert np.abs(diff).mean() < 4 and np.abs(diff.mean(axis=0)).max() < 2.5
+    for a, b in zip(sent, frames):   # lossy (the noise is filtered out, blue and red ~1.5 levels
+        diff = a.image().astype(float) - b.image().astype(float)     # darker), but the gradient is kept
+        offset = diff.mean(axis=(0, 1))
+        assert np.abs(diff).mean() < 4 and np.abs(offset).max() < 2.5
+        assert np.abs(diff.mean(axis=0) - offset)[4:-4].max() < 1.5     # (the edge columns code worse)
     # a reader starting between two keyframes leaves the frames before the next one out
     start = next(r.log_time_ns for r in got if r.topic.endswith("left") and
                  protocol.decode(r.data, m.CameraFrame).seq == 2)

@@ -96,7 +96,7 @@ def test_units_dtype_and_shape_are_in_the_schema():
     free = json_schema(m.OperatorTargets)["properties"]["targets_mm"]["properties"]["shape"]
     assert free["prefixItems"][0] == {"type": "integer", "minimum": 0} and free["prefixItems"][1] == {"const": 3}
     cam = json_schema(m.CameraFrame)["properties"]
-    assert cam["encoding"]["enum"] == ["bgr8", "jpeg", "png", "webp"]
+    assert cam["encoding"]["enum"] == ["bgr8", "jpeg", "png", "webp", "h264"]
     assert cam["data"]["contentEncoding"] == "base64"
     prog = json_schema(m.ControllerProgram)
     assert prog["properties"]["waypoints"]["items"]["$ref"] == "#/$defs/micron.Waypoint"

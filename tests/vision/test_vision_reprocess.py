@@ -310,8 +310,11 @@ def test_reprocess_on_video_frames_is_within_its_tolerance(recording, tmp_path):
     n = CAL_FRAMES + TREAT_FRAMES
     assert st["frames_encoded"] == 2 * n and st["frames_stored_raw"] == 0
     assert st["frame_bytes_out"] < 0.05 * st["frame_bytes_in"]
-    r = rp.reprocess(out, tolerance_px=0.1)
+    r = rp.reprocess(out)       # the recording says its frames are video: the tolerance is 0.1 px
     v = r.vision
+    assert r.tolerance_px == rp.VIDEO_TOLERANCE_PX == 0.1
+    print(f"video: beam max {v.beam_left_px.max:.3f} / {v.beam_right_px.max:.3f} px, tip max "
+          f"{v.tip_left_px.max:.3f} / {v.tip_right_px.max:.3f} px, {st['frame_bytes_out'] / st['frame_bytes_in']:.4f} of raw")
     assert (v.pairs, v.compared, v.without_recorded) == (n, n, 0)
     assert v.beam_valid_mismatch == v.tip_valid_mismatch == v.calibrated_mismatch == 0
     assert v.beam_left_px.n >= 8 and v.beam_left_px.max <= 0.1 and v.beam_right_px.max <= 0.1
