@@ -2,9 +2,10 @@
 to the beam and tip detections against the raw frames.
 
     python -m orchestrator.bench.video_bench [--frames 90] [--scenario handheld] [--seed 1]
-        [--settings "crf=12; luma_sigma_px=0; preset=superfast"]
+        [--settings "crf=12; luma_sigma_px=0; preset=superfast"] [--recording RUN/session.mcap --from-seq 300]
 
-Renders `--frames` stereo pairs along a smooth sweep at the camera's pace (33 ticks a frame), encodes
+Renders `--frames` stereo pairs along a smooth sweep at the camera's pace (33 ticks a frame), or takes
+them from a session's raw recording (`--recording`: tremor, burns, the live beam), encodes
 each camera's stream with each setting (services/recorder/video.py's VideoSettings), decodes it, and runs vision's
 FramePipeline (uncalibrated, hints carried frame to frame as the live node does) on the raw and on the
 decoded pairs. Prints per setting: bytes per frame, MiB per simulated second (2 cameras x 30 Hz),
@@ -28,6 +29,21 @@ def render(n: int, scenario: str, seed: int) -> list[tuple[np.ndarray, np.ndarra
     from orchestrator.bench.simdata import scan
     return [(s.left, s.right) for s in scan(n, seed=seed, scenario=scenario, path="sweep", sweep_period=300,
                                             settle_ticks=1000 // RATE_HZ)]
+
+
+def from_recording(path: str, first_seq: int, n: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """`n` stereo pairs of a recording (raw or lossless frames: a session's own), from seq `first_seq`."""
+    import protocol
+    from protocol import messages as m
+    from services.recorder import reading
+    got: dict[int, dict[str, np.ndarray]] = {}
+    for rec in reading.messages(path, topics=lambda t: t.endswith(("device/camera/left", "device/camera/right"))):
+        f = protocol.decode(rec.data, m.CameraFrame, rec.topic)
+        if first_seq <= f.seq < first_seq + n:
+            got.setdefault(f.seq, {})[f.camera] = f.image().copy()
+        elif f.seq >= first_seq + n:
+            break
+    return [(d["left"], d["right"]) for _, d in sorted(got.items()) if len(d) == 2]
 
 
 def detections(pairs) -> list[dict[str, np.ndarray | None]]:
@@ -112,14 +128,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--frames", type=int, default=90)
     ap.add_argument("--scenario", default="handheld")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--recording", default=None,
+                    help="take the frames from this recording (a raw or webp session.mcap) instead of rendering")
+    ap.add_argument("--from-seq", type=int, default=0, help="with --recording: the first frame pair's seq")
     ap.add_argument("--settings", default="",
                     help="settings to measure, ';' between them, each as changes to the recorder's: "
                          "'crf=12 gop=60; preset=superfast' ('' : the recorder's own)")
     a = ap.parse_args(argv)
-    pairs = render(a.frames, a.scenario, a.seed)
+    if a.recording:
+        pairs = from_recording(a.recording, a.from_seq, a.frames)
+        what = f"recorded pairs ({a.recording}, seq {a.from_seq}-{a.from_seq + len(pairs) - 1})"
+    else:
+        pairs = render(a.frames, a.scenario, a.seed)
+        what = f"rendered pairs ({a.scenario}, seed {a.seed})"
     want = detections(pairs)
     raw = pairs[0][0].nbytes
-    print(f"{len(pairs)} rendered pairs ({a.scenario}, seed {a.seed}), raw {raw} bytes a frame")
+    print(f"{len(pairs)} {what}, raw {raw} bytes a frame")
     print("| settings | bytes / raw | IDR share | MiB per simulated s | encode ms | "
           "decode ms | beam px p95 / max (n) | tip px p95 / max (n) | valid mismatches |")
     print("|---|---:|---:|---:|---:|---:|---|---|---:|")

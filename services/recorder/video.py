@@ -4,9 +4,10 @@ Each camera is one H.264 stream (libx264 through PyAV). A frame's CameraFrame ke
 camera; its `encoding` becomes `h264` and its `data` one access unit in Annex B (start codes), exactly
 what Foxglove's CompressedVideo takes: no B-frames and no lookahead (x264's zerolatency tune), so each
 frame in gives its access unit out at once and the recorder keeps the order it received; an IDR frame
-(with its SPS and PPS) opens every stream and comes back every `gop` frames, so a viewer or a replay
-can start there. Lossy: the settings were chosen on rendered frames for the size and for the beam and
-tip detections against raw frames (docs/performance.md).
+(with its SPS and PPS) opens every stream and comes back every `gop` frames (every frame, with the
+recorder's settings), so a viewer or a replay can start there. Lossy: the settings were chosen on
+rendered and recorded frames for the size and for the beam and tip detections against raw frames
+(docs/performance.md).
 
 An access unit decodes only after the ones before it, back to its stream's last IDR, so frames are
 decoded in the reader (`decoded`), not by `CameraFrame.image()`: one decoder per topic, in record
@@ -35,22 +36,23 @@ _HEAD_BYTES = 256
 
 @dataclasses.dataclass(frozen=True)
 class VideoSettings:
-    """libx264's settings, chosen on rendered frames (docs/performance.md;
+    """libx264's settings, chosen on a session's recorded frames (docs/performance.md;
     `python -m orchestrator.bench.video_bench`). The beam is found by its redness, R - (G + B) / 2,
     which is chroma alone, and the tip by its luma edges; the bytes go to the sensor's luminance noise.
     So: chroma quantised as finely as H.264 allows beside the luma (offset -12), no adaptive
-    quantisation (it takes bits from the flat surface the beam lies on), a wide luma dead zone, and
-    the luma noise filtered before coding by an edge-keeping (bilateral) filter that leaves the
-    tool's edges where they are."""
+    quantisation (it takes bits from the flat surface the beam lies on), a wide luma dead zone, the
+    luma noise filtered before coding by an edge-keeping (bilateral) filter that leaves the tool's
+    edges where they are, and intra frames only."""
     preset: str = "veryfast"
-    crf: int = 10
-    gop: int = 30                    # frames between IDRs: one a second at the camera's 30 Hz
+    crf: int = 11
+    gop: int = 1                     # frames between IDRs. Every frame one: a P-frame moved the beam by
+                                     # up to 0.13 px at any crf (0.07 intra), and was no smaller (the noise)
     pix_fmt: str = "yuv420p"         # what browsers' H.264 decoders (Foxglove's) all take
     chroma_qp_offset: int = -12      # H.264's limit
     aq_mode: int = 0
     luma_deadzone: int = 32          # x264's maximum, inter and intra (applies with trellis off, as in veryfast)
     luma_sigma_px: float = 1.5       # the luma pre-filter's spatial sigma (0: no filter)
-    luma_sigma_dn: float = 6.0       # ... and its range sigma: 3x the sensor's noise, far below an edge's step
+    luma_sigma_dn: float = 8.0       # ... and its range sigma: 4x the sensor's noise, far below an edge's step
     threads: int = 1                 # one per camera: two cameras, two cores, no frame-thread delay
     x264_params: str = ""            # more of libx264's own options, "key=value:key=value"
 
@@ -139,7 +141,9 @@ class StreamDecoder:
         if len(frames) != 1:
             return None
         if frames[0].format.name == "yuv420p":
-            # OpenCV's BT.601 studio range: swscale's way back adds 1-2 levels more of darkening
+            # OpenCV's BT.601 studio range: swscale's way back darkens by 1-2 levels more. (Bilinear
+            # chroma instead of OpenCV's 2x2 repeat: beam p95 0.070 against 0.072 px, max 0.113 against
+            # 0.091, on 150 recorded pairs: no gain.)
             return cv2.cvtColor(frames[0].to_ndarray(), cv2.COLOR_YUV2BGR_I420)
         return frames[0].to_ndarray(format="bgr24")
 

@@ -101,11 +101,14 @@ def test_a_closing_file_does_not_wait_for_queued_frames(tmp_path):
                               protocol.decode(p, m.CameraFrame).image()) for r, p in zip(got, frames))
 
 
-def _record_video(path, n, session_starts=()):
-    """`n` left and right frames (and a pose between) through a video-mode recorder; a new file where
-    `session_starts` says (the session recorder's file change)."""
+def _record_video(path, n, session_starts=(), gop=None):
+    """`n` left and right frames (and a pose between) through a video-mode recorder; new streams where
+    `session_starts` says (as at the session recorder's file change); `gop`: IDRs that far apart."""
+    import dataclasses
     from services.recorder import video as vid
     rec = Recorder(NS, out=path, frames="video")
+    if gop is not None:
+        rec.encoder.video.settings = dataclasses.replace(vid.DEFAULT, gop=gop)
     sent = []
     for i in range(n):
         if i in session_starts:
@@ -124,15 +127,15 @@ def _record_video(path, n, session_starts=()):
 
 def test_video_frames_are_one_h264_stream_per_camera_read_back_as_pixels(tmp_path):
     path = tmp_path / "v.mcap"
-    st, sent, vid = _record_video(path, 6, session_starts=(4,))
+    st, sent, vid = _record_video(path, 6, session_starts=(4,), gop=3)
     assert (st["frames_encoded"], st["frames_stored_raw"]) == (12, 0)
     kept = [protocol.decode(r.data, m.CameraFrame) for r in reading.messages(path, video="keep")
             if "camera" in r.topic]
     assert [f.encoding for f in kept] == ["h264"] * 12
-    # each access unit in Annex B; an IDR with its SPS and PPS opens each camera's stream, and again
-    # where the streams were started anew
+    # each access unit in Annex B; an IDR with its SPS and PPS opens each camera's stream, comes back
+    # every `gop` frames, and again where the streams were started anew
     keyframes = [(f.camera, f.seq) for f in kept if vid.is_keyframe(f.data)]
-    assert keyframes == [("left", 0), ("right", 0), ("left", 4), ("right", 4)]
+    assert keyframes == [("left", 0), ("right", 0), ("left", 3), ("right", 3), ("left", 4), ("right", 4)]
     assert all({7, 8, 5} <= set(vid.nal_types(f.data)) for f in kept if vid.is_keyframe(f.data))
     assert all(f.data.startswith(b"\x00\x00\x00\x01") for f in kept)
     with pytest.raises(ValueError, match="within its stream"):
@@ -148,10 +151,10 @@ def test_video_frames_are_one_h264_stream_per_camera_read_back_as_pixels(tmp_pat
         assert np.abs(diff.mean(axis=0) - offset)[4:-4].max() < 1.5     # (the edge columns code worse)
     # a reader starting between two keyframes leaves the frames before the next one out
     start = next(r.log_time_ns for r in got if r.topic.endswith("left") and
-                 protocol.decode(r.data, m.CameraFrame).seq == 2)
+                 protocol.decode(r.data, m.CameraFrame).seq == 1)
     later = [protocol.decode(r.data, m.CameraFrame).seq for r in reading.messages(path, start_ns=start)
              if "camera" in r.topic]
-    assert later == [4, 4, 5, 5]
+    assert later == [3, 3, 4, 4, 5, 5]
 
 
 def test_foxglove_export_writes_recorded_video_as_compressed_video(tmp_path):
@@ -169,7 +172,8 @@ def test_foxglove_export_writes_recorded_video_as_compressed_video(tmp_path):
     videos = [msg for name, msg in got if name == "foxglove.CompressedVideo"]
     assert len(videos) == 6 and {v.format for v in videos} == {"h264"}
     assert [v.frame_id for v in videos] == ["camera_left", "camera_right"] * 3
-    assert vid.is_keyframe(videos[0].data) and 7 in vid.nal_types(videos[0].data)
+    # the recorder's settings make every frame an IDR with its SPS: a viewer seeks anywhere
+    assert all(vid.is_keyframe(v.data) and 7 in vid.nal_types(v.data) for v in videos)
     assert not any(name == "foxglove.CompressedImage" for name, _ in got)
     # the exported access units decode, in order, to the recorded frames
     dec = vid.StreamDecoder()
