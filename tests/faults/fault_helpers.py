@@ -25,9 +25,11 @@ from tests.e2e_helpers import ROOT
 
 RIG = ["hardware_sim", "vision", "tracker", "controller", "orchestrator", "recorder"]
 
-# the fault sessions' short calibration burns the clamped slide, but a tracked phantom never came under the
-# threshold after it; the phantom's fault runs on the quick session's calibration
-FAULTS_CONFIG = ROOT / "tests" / "session-short.yaml"
+# the lockstep rig's sessions calibrate on the short config: they burn the clamped slide, and lockstep makes
+# them independent of the machine's load. In real time a starved machine drops frames from that short scan
+# (CI burnt 2 in 130 s), and a tracked phantom never came under the threshold after it: the real-time rig
+# and the phantom's faults run on the quick session's calibration
+SHORT_CONFIG = ROOT / "tests" / "session-short.yaml"
 QUICK_CONFIG = ROOT / "configs" / "session-quick.yaml"
 
 
@@ -88,11 +90,12 @@ class Rig:
 
     def __init__(self, base: Path, clock: str):
         self.base, self.ep = base, f"tcp/127.0.0.1:{free_port()}"
+        self.config = SHORT_CONFIG if clock == "accelerated" else QUICK_CONFIG
         self._security = os.environ.get("MICRON_SECURITY")
         os.environ["MICRON_SECURITY"] = "off"     # this process's clients too (the watch, the forgers)
         self.launcher = Launcher(endpoint=self.ep, only=RIG, log_dir=base / "logs",
                                  env={"MICRON_SECURITY": "off", "MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
-                                      "MICRON_SESSION_CONFIG": str(FAULTS_CONFIG),
+                                      "MICRON_SESSION_CONFIG": str(self.config),
                                       "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full")})
         self.launcher.start(timeout_s=60.0)   # a loaded machine starts the router slowly
         self.ready(RIG)
@@ -128,6 +131,7 @@ class Rig:
     def session_config(self, path: Path) -> None:
         """Restart the orchestrator with another session config (the session reads it at start-up)."""
         self.kill("orchestrator")
+        self.config = path
         self.launcher.env["MICRON_SESSION_CONFIG"] = str(path)
         self.respawn("orchestrator")
         self.ready(["orchestrator"])
@@ -266,9 +270,12 @@ def router_killed(rig: Rig, mode: str, table: list) -> None:
 def tracker_killed(rig: Rig, mode: str, table: list) -> None:
     """The tracker killed while the phantom is tracked: the phantom's eye moves and the plan moves with the
     tracker's eye pose, so without it nothing may fire. On the quick calibration (see QUICK_CONFIG)."""
-    rig.session_config(QUICK_CONFIG)
+    default = rig.config
+    if default != QUICK_CONFIG:
+        rig.session_config(QUICK_CONFIG)
     try:
         fault_in_treatment(rig, "tracker", lambda: rig.kill("tracker"), mode, 1000, table, after_burns=2,
                            scenario="phantom")
     finally:
-        rig.session_config(FAULTS_CONFIG)
+        if default != QUICK_CONFIG:
+            rig.session_config(default)

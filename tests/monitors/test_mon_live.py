@@ -61,8 +61,7 @@ class Rig:
         names = [s.name for s in svc.load()[1] if s.name != "recorder" and not s.optional]
         self.launcher = Launcher(endpoint=self.endpoint, only=names, log_dir=base / "logs", env={
             "MICRON_CLOCK": "realtime", "MICRON_WEB_PORT": str(self.web_port),
-            "MICRON_FOXGLOVE_PORT": str(self.foxglove_port), "MICRON_RUNS_DIR": str(base / "runs"),
-            "MICRON_SESSION_CONFIG": str(ROOT / "tests" / "session-short.yaml")})
+            "MICRON_FOXGLOVE_PORT": str(self.foxglove_port), "MICRON_RUNS_DIR": str(base / "runs")})
 
     def logs(self) -> str:
         d = self.base / "logs"
