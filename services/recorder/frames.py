@@ -57,14 +57,21 @@ def encode_image(img: np.ndarray, fmt: str) -> bytes:
     raise ValueError(f"frame format {fmt!r}: one of png, webp")
 
 
-def encode_frame(payload: bytes, fmt: str, key: str = "device/camera") -> bytes | None:
-    """The CameraFrame message in `payload` with its pixels in `fmt`; None when it is not raw bgr8
-    (already compressed, or not a frame: stored as it came)."""
+def raw_frame(payload: bytes, key: str) -> m.CameraFrame | None:
+    """The CameraFrame in `payload` when its pixels are raw bgr8; None when they are already compressed
+    or it is not a frame (the recorder then stores it as it came)."""
     try:
         frame = protocol.decode(payload, m.CameraFrame, key)
     except protocol.DecodeError:
         return None
-    if frame.encoding != "bgr8":
+    return frame if frame.encoding == "bgr8" else None
+
+
+def encode_frame(payload: bytes, fmt: str, key: str = "device/camera") -> bytes | None:
+    """The CameraFrame message in `payload` with its pixels in `fmt`; None when it is not raw bgr8
+    (already compressed, or not a frame: stored as it came)."""
+    frame = raw_frame(payload, key)
+    if frame is None:
         return None
     data = encode_image(frame.image(), fmt)
     return dataclasses.replace(frame, encoding=fmt, data=data).encode()

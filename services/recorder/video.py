@@ -25,6 +25,7 @@ import numpy as np
 
 import protocol
 from protocol import messages as m
+from services.recorder.frames import raw_frame
 
 log = logging.getLogger("micron.recorder.video")
 
@@ -162,11 +163,8 @@ class FrameVideo:
     def encode_frame(self, payload: bytes, key: str) -> bytes | None:
         """`payload`'s CameraFrame as an access unit of `key`'s stream; None when it is not a raw bgr8
         frame (stored as it came). Not thread-safe per key: one thread per camera."""
-        try:
-            frame = protocol.decode(payload, m.CameraFrame, key)
-        except protocol.DecodeError:
-            return None
-        if frame.encoding != "bgr8":
+        frame = raw_frame(payload, key)
+        if frame is None:
             return None
         enc = self.streams.get(key)
         if enc is None or enc.size != (frame.width_px, frame.height_px):

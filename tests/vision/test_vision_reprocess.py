@@ -266,11 +266,9 @@ def test_a_file_that_is_not_a_recording_exits_2(recording, tmp_path, capsys):
         assert says in err and "Traceback" not in err, err
 
 
-@pytest.mark.parametrize("fmt", ["webp", "png"])
-def test_reprocess_on_compressed_frames_equals_raw(recording, tmp_path, fmt):
-    """The recorder's lossless frames (its default) give the reprocess the same outputs as raw ones."""
+def rerecord(recording, out, fmt: str):
+    """The recording's messages through a recorder storing frames as `fmt`: (the messages, its stats)."""
     from services.recorder.service import Recorder
-    out = tmp_path / f"{fmt}.mcap"
     rec = Recorder(NS, out=out, frames=fmt)
     rec.encoder.max_backlog = 1000      # fed faster than a camera: every frame queued for its encoding
     raw = list(reading.messages(recording))
@@ -278,7 +276,14 @@ def test_reprocess_on_compressed_frames_equals_raw(recording, tmp_path, fmt):
         rec.on_sample(r.topic, r.data, r.log_time_ns)
     rec.encoder.wait_idle()
     rec.close()
-    st = rec.stats()
+    return raw, rec.stats()
+
+
+@pytest.mark.parametrize("fmt", ["webp", "png"])
+def test_reprocess_on_compressed_frames_equals_raw(recording, tmp_path, fmt):
+    """The recorder's lossless frames (its default) give the reprocess the same outputs as raw ones."""
+    out = tmp_path / f"{fmt}.mcap"
+    raw, st = rerecord(recording, out, fmt)
     assert st["frames_encoded"] == 2 * (CAL_FRAMES + TREAT_FRAMES) and st["frames_stored_raw"] == 0
     assert st["frame_bytes_out"] < 0.5 * st["frame_bytes_in"]
     got = list(reading.messages(out))
@@ -297,16 +302,8 @@ def test_reprocess_on_compressed_frames_equals_raw(recording, tmp_path, fmt):
 def test_reprocess_on_video_frames_is_within_its_tolerance(recording, tmp_path):
     """The recorder's video mode (lossy H.264): the reprocess finds the recorded beams and tips
     again within 0.1 px, the tolerance docs/performance.md states for it, at a fraction of the bytes."""
-    from services.recorder.service import Recorder
     out = tmp_path / "video.mcap"
-    rec = Recorder(NS, out=out, frames="video")
-    rec.encoder.max_backlog = 1000
-    raw = list(reading.messages(recording))
-    for r in raw:
-        rec.on_sample(r.topic, r.data, r.log_time_ns)
-    rec.encoder.wait_idle()
-    rec.close()
-    st = rec.stats()
+    raw, st = rerecord(recording, out, "video")
     n = CAL_FRAMES + TREAT_FRAMES
     assert st["frames_encoded"] == 2 * n and st["frames_stored_raw"] == 0
     assert st["frame_bytes_out"] < 0.05 * st["frame_bytes_in"]
