@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import dataclasses
 import fractions
+import importlib
 import logging
 from typing import Iterable, Iterator
 
@@ -153,6 +154,10 @@ class FrameVideo:
     """The recorder's side: CameraFrame payloads re-encoded into their camera's stream."""
 
     def __init__(self, settings: VideoSettings = DEFAULT):
+        try:   # at start, not in the encoder threads: there a missing codec only stored every frame raw
+            importlib.import_module("av")
+        except ImportError as exc:
+            raise ValueError(f"frame format video needs PyAV (pip install av): {exc}") from None
         self.settings = settings
         self.streams: dict[str, StreamEncoder] = {}
 

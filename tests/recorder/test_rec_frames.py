@@ -180,3 +180,16 @@ def test_foxglove_export_writes_recorded_video_as_compressed_video(tmp_path):
     left = [dec.decode(v.data) for v in videos if v.frame_id == "camera_left"]
     assert all(img is not None and img.shape == (60, 80, 3) for img in left)
     assert np.abs(left[-1].astype(float) - sent[-2].image()).mean() < 4
+
+
+def test_video_without_pyav_is_refused_at_start(monkeypatch):
+    """Asked for video without the codec library, the recorder says so when it starts (in its encoder
+    threads the ImportError only stored every frame raw)."""
+    import importlib
+
+    from services.recorder import video
+    real = importlib.import_module
+    monkeypatch.setattr(importlib, "import_module",
+                        lambda name, *a: (_ for _ in ()).throw(ImportError("no av")) if name == "av" else real(name, *a))
+    with pytest.raises(ValueError, match="PyAV"):
+        video.FrameVideo()
