@@ -61,7 +61,9 @@ class Rig:
         names = [s.name for s in svc.load()[1] if s.name != "recorder" and not s.optional]
         self.launcher = Launcher(endpoint=self.endpoint, only=names, log_dir=base / "logs", env={
             "MICRON_CLOCK": "realtime", "MICRON_WEB_PORT": str(self.web_port),
-            "MICRON_FOXGLOVE_PORT": str(self.foxglove_port), "MICRON_RUNS_DIR": str(base / "runs")})
+            "MICRON_FOXGLOVE_PORT": str(self.foxglove_port), "MICRON_RUNS_DIR": str(base / "runs"),
+            # a real-time session: the quick calibration (tests/session-short.yaml is for lockstep only)
+            "MICRON_SESSION_CONFIG": str(ROOT / "configs" / "session-quick.yaml")})
 
     def logs(self) -> str:
         d = self.base / "logs"
