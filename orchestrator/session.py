@@ -200,7 +200,8 @@ class Session:
         self.laser.clear()
         self.phases = PhaseMachine()
         out = Path(cmd.out_dir)
-        report: dict = {"scenario": cmd.scenario, "fidelity": cmd.fidelity, "seed": cmd.seed, "threshold_um": cmd.threshold_um,
+        report: dict = {"scenario": cmd.scenario, "fidelity": cmd.fidelity, "algorithm": cmd.algorithm, "seed": cmd.seed,
+                        "threshold_um": cmd.threshold_um,
                         "rate_hz": cmd.rate_hz, "versions": rep.default_versions()}
         plan = None
         how = self.cfg["scenarios"].get(cmd.scenario, {"tracking": False})
@@ -326,7 +327,8 @@ class Session:
         return self.ctrl.program_start_ns, self.ctrl.stamp_ns
 
     def vision(self, action: str, start_ns: int = 0, end_ns: int = 0, path: str = "") -> m.VisionReply:
-        return self.io.ask_vision(m.VisionRequest(action=action, start_ns=start_ns, end_ns=end_ns, path=path))
+        return self.io.ask_vision(m.VisionRequest(action=action, start_ns=start_ns, end_ns=end_ns, path=path,
+                                                  algorithm=self.cmd.algorithm if self.cmd else "micron"))
 
     def calibrate(self, out: Path) -> dict:
         self.offset_mm = np.array(NOMINAL_TIP_OFFSET_MM)
@@ -401,7 +403,7 @@ class Session:
                                 threshold_um=float(cmd.threshold_um), rcm_mm=self.plan_rcm, mode=how["mode"],
                                 rate_hz=float(cmd.rate_hz or 1.0), zones=self.plan_zones, tracking=bool(how["tracking"]),
                                 calibration_id=self.calibration.calibration_id, surface_id=self.surface.surface_id,
-                                operator_enable=True)
+                                operator_enable=True, algorithm=cmd.algorithm)
         self.wait(lambda: self.ctrl is not None and self.ctrl.program_id == pid, "the treatment to start", 60)
         start_ns = self.ctrl.program_start_ns
         limit_ns = int(self.cfg["treat_timeout_s"] * 1e9)

@@ -10,6 +10,7 @@ import numpy as np
 from orchestrator.errors import ResultError
 from orchestrator.paper import PAPER_BY_SETTING, PAPER_TABLE1, label, paper_row, setting_of
 from orchestrator.report import validate_result
+from protocol.messages.vocab import ALGORITHMS
 
 _METRICS = ("mean_um", "std_um", "max_um", "time_s")
 
@@ -21,13 +22,19 @@ def format_row(result: Mapping[str, Any]) -> str:
     def f(v, w=6, p=1):
         return f"{v:{w}.{p}f}" if isinstance(v, (int, float)) else f"{'-':>{w}}"
     line = (f"{result['scenario']:<9} {('%g Hz' % result['rate_hz']) if result['scenario'] == 'manual' else ('%g um' % result['threshold_um']):>7}"
-            f"{('  %s rig' % result['fidelity']) if result.get('fidelity') else ''}  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
+            f"{('  %s rig' % result['fidelity']) if result.get('fidelity') else ''}"
+            f"{('  %s algorithm' % result['algorithm']) if result.get('algorithm') else ''}  seed {result['seed']:<4} burnt {s.get('burnt', 0)}/{s.get('planned', 0)}"
             f"  mean {f(s.get('mean_um'))} um  std {f(s.get('std_um'))} um  max {f(s.get('max_um'))} um"
             f"  time {f(s.get('time_s'))} s")
     paper = paper_row(result["scenario"], result["threshold_um"], result["rate_hz"])
     if paper:
         line += f"   (paper: {paper[0]} / {paper[1]} / {paper[2]} um, {paper[3]} s)"
     return line
+
+
+def algorithm_of(result: Mapping[str, Any]) -> str:
+    """The pipeline a result was made with (results before the switch were micron's)."""
+    return str(result.get("algorithm") or "micron")
 
 
 def _aggregate(values: list[float]) -> dict[str, float | int | None]:
@@ -41,18 +48,23 @@ def table1(results: Iterable[Mapping[str, Any]], source: str = "summary") -> tup
     """Aggregate trials per setting: the mean over trials of each trial's mean, std, max error and
     time, with the spread (sample standard deviation across trials), beside the paper's Table I.
     `source` is "summary" (true burns) or "image_summary" (image analysis, as the paper scored).
-    Every paper row is listed (ours empty where no trial ran), then settings the paper lacks."""
+    Every paper row is listed (ours empty where no trial ran), then settings the paper lacks. Trials
+    of several algorithms (result["algorithm"]; older results are micron's) get one row each per
+    setting, side by side, with the algorithm in the label."""
     if source not in ("summary", "image_summary"):
         raise ResultError(f"source must be 'summary' or 'image_summary', got {source!r}")
-    groups: dict[str, list[Mapping[str, Any]]] = {}
+    groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
+    algorithms: set[str] = set()
     for r in results:
         validate_result(r)
+        algorithms.add(algorithm_of(r))
         if r[source] is not None:
-            groups.setdefault(setting_of(r), []).append(r[source])
-    order = [row.setting for row in PAPER_TABLE1] + sorted(k for k in groups if k not in PAPER_BY_SETTING)
+            groups.setdefault((setting_of(r), algorithm_of(r)), []).append(r[source])
+    algos = [a for a in ALGORITHMS if a in algorithms] + sorted(algorithms - set(ALGORITHMS)) or ["micron"]
+    settings = [row.setting for row in PAPER_TABLE1] + sorted({k for k, _ in groups if k not in PAPER_BY_SETTING})
     rows = []
-    for key in order:
-        trials = groups.get(key, [])
+    for key, algo in ((k, a) for k in settings for a in algos):
+        trials = groups.get((key, algo), [])
         ours = None
         if trials:
             ours = {m: _aggregate([t[m] for t in trials if t[m] is not None]) for m in _METRICS}
@@ -60,7 +72,8 @@ def table1(results: Iterable[Mapping[str, Any]], source: str = "summary") -> tup
         rows.append(
             {
                 "setting": key,
-                "label": label(key),
+                "algorithm": algo,
+                "label": label(key) + (f" · {algo}" if len(algos) > 1 else ""),
                 "trials": len(trials),
                 "planned": sum(t["planned"] for t in trials),
                 "burnt": sum(t["burnt"] for t in trials),

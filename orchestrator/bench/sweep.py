@@ -54,6 +54,7 @@ class Task:
     out: str = ""
     pattern: str = ""
     timeout_s: float = 1800.0
+    args: tuple = field(default=(), compare=False, hash=False)   # more `micron session` arguments
 
     @property
     def cell(self) -> str:
@@ -138,6 +139,7 @@ def run_task(task: Task) -> dict:
             "--out", str(out), "--endpoint", ep, "--quiet", "--timeout", str(task.timeout_s)]
     if task.pattern:
         argv += ["--pattern", task.pattern]
+    argv += list(task.args)
     base = {"run_id": task.run_id, "cell": task.cell, "task": asdict(task), "host": socket.gethostname(),
             "pid": os.getpid()}
     try:

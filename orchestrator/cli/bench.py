@@ -34,14 +34,26 @@ def _completed(run_dir: Path) -> dict | None:
     return result
 
 
+def algorithms_of(args: argparse.Namespace) -> tuple[str, ...]:
+    """The pipelines a table runs: `--algorithm both` (its default) is micron's and the paper's."""
+    from protocol.messages.vocab import ALGORITHMS
+    return ALGORITHMS if args.algorithm == "both" else (args.algorithm,)
+
+
+def run_dir(out: Path, scenario: str, threshold, rate, seed: int, algorithm: str) -> Path:
+    """A table run's folder: micron's keep the name they had before the switch, the paper's end in -paper."""
+    return out / (f"{scenario}-{threshold:g}um-{rate:g}hz-s{seed}" + ("" if algorithm == "micron" else f"-{algorithm}"))
+
+
 def _on_dask(args: argparse.Namespace, settings, out: Path) -> tuple[list, list]:
     """The table's sessions as a sweep's tasks (the same runs, seeds and folders), on Dask workers."""
     from orchestrator.bench import sweep
     env = {k: os.environ[k] for k in ("MICRON_SESSION_CONFIG",) if k in os.environ}
-    tasks = [sweep.Task(scenario, float(threshold), float(rate), "default", args.seed0 + trial, env=env,
-                        out=str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{args.seed0 + trial}"),
-                        timeout_s=args.timeout)
-             for scenario, threshold, rate in settings for trial in range(args.trials)]
+    rig = ["--fidelity", args.fidelity] + (["--without", *args.without] if args.without else [])
+    tasks = [sweep.Task(scenario, float(threshold), float(rate), algo, args.seed0 + trial, env=env,
+                        out=str(run_dir(out, scenario, threshold, rate, args.seed0 + trial, algo)),
+                        timeout_s=args.timeout, args=tuple(rig + ["--algorithm", algo]))
+             for scenario, threshold, rate in settings for trial in range(args.trials) for algo in algorithms_of(args)]
     records = sweep.execute(tasks, args.workers or 1, args.scheduler, args.resume)
     results, failed = [], []
     for t in tasks:
@@ -69,31 +81,34 @@ def run_table(args: argparse.Namespace) -> int:
     if args.workers or args.scheduler:
         results, failed = _on_dask(args, settings, out)
         settings = ()
+    algos = algorithms_of(args)
     with Progress() as progress:   # runs done of planned, with the current run's phase
-        view = BenchView(progress, len(settings) * args.trials)
-        for scenario, threshold, rate in settings:
-            for trial in range(args.trials):
-                seed = args.seed0 + trial
-                run = argparse.Namespace(**{**vars(args), "scenario": scenario, "threshold_um": threshold,
-                                            "rate_hz": rate, "seed": seed,
-                                            "out": str(out / f"{scenario}-{threshold:g}um-{rate:g}hz-s{seed}"),
-                                            "pattern": None, "realtime": False, "quiet": True, "view": view})
-                view.start_run(f"{scenario} {threshold:g} um {rate:g} Hz seed {seed}")
-                done = _completed(Path(run.out)) if args.resume else None
-                if done is not None and done.get("fidelity") != fidelity_spec(run):
-                    done = None   # a run on another rig is not this table's
-                if done is not None:
-                    view.print(f"bench: {run.out}: completed before, kept (--resume)")
-                    code, result = 0, done
-                else:
-                    code, result = run_session(run)
-                if code == 0 and result is not None:
-                    result["setting"] = paper.setting_of(result)
-                    results.append(result)
-                else:
-                    failed.append({"scenario": scenario, "threshold_um": threshold, "rate_hz": rate, "seed": seed,
-                                   "why": (result or {}).get("aborted", f"exit {code}")})
-                view.end_run()
+        view = BenchView(progress, len(settings) * args.trials * len(algos))
+        # each setting and seed with every algorithm in turn: the rows side by side come from the same worlds
+        for scenario, threshold, rate, trial, algo in ((*s, k, a) for s in settings for k in range(args.trials)
+                                                       for a in algos):
+            seed = args.seed0 + trial
+            run = argparse.Namespace(**{**vars(args), "scenario": scenario, "threshold_um": threshold,
+                                        "rate_hz": rate, "seed": seed, "algorithm": algo,
+                                        "out": str(run_dir(out, scenario, threshold, rate, seed, algo)),
+                                        "pattern": None, "realtime": False, "quiet": True, "view": view})
+            view.start_run(f"{scenario} {threshold:g} um {rate:g} Hz seed {seed} {algo}")
+            done = _completed(Path(run.out)) if args.resume else None
+            if done is not None and (done.get("fidelity") != fidelity_spec(run)
+                                     or done.get("algorithm", "micron") != algo):
+                done = None   # a run on another rig, or of another algorithm, is not this table's
+            if done is not None:
+                view.print(f"bench: {run.out}: completed before, kept (--resume)")
+                code, result = 0, done
+            else:
+                code, result = run_session(run)
+            if code == 0 and result is not None:
+                result["setting"] = paper.setting_of(result)
+                results.append(result)
+            else:
+                failed.append({"scenario": scenario, "threshold_um": threshold, "rate_hz": rate, "seed": seed,
+                               "algorithm": algo, "why": (result or {}).get("aborted", f"exit {code}")})
+            view.end_run()
     md, table = table1.table1(results)
     md_img, table_img = table1.table1(results, source="image_summary")
     table["image_analysis"] = table_img
@@ -102,7 +117,9 @@ def run_table(args: argparse.Namespace) -> int:
     table["wall_s"] = time.monotonic() - t0
     (out / "table1.json").write_text(json.dumps(table, indent=2))
     table["fidelity"] = fidelity_spec(args)
-    text = (f"# Table I, reproduced ({table['fidelity']} rig, {args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
+    table["algorithms"] = list(algos)
+    text = (f"# Table I, reproduced ({table['fidelity']} rig, {' and '.join(algos)} algorithm{'s' if len(algos) > 1 else ''}, "
+            f"{args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
             "## Errors from the true burn centres\n\n" + md + "\n\n## Errors from the post-operative image analysis "
             "(ellipse fit and k-means, as the paper scored)\n\n" + md_img + "\n")
     if failed:
@@ -158,7 +175,8 @@ def register(sub) -> None:
     p = sub.add_parser("bench", help="benchmarks: table1 (the paper's Table I)")
     verbs = p.add_subparsers(dest="bench_verb", required=True)
     t = verbs.add_parser("table1", help="every fixed-surface setting of Table I, --trials each")
-    add_session_args(t)
+    # both pipelines by default: the paper's beside ours on the same seeds (the issue's comparison)
+    add_session_args(t, algorithms=("both", "micron", "paper"), default_algorithm="both")
     t.add_argument("--trials", type=int, default=3)
     t.add_argument("--seed0", type=int, default=1, help="trial k uses seed seed0 + k")
     t.add_argument("--no-phantom", action="store_true", help="leave out the eye-phantom column")

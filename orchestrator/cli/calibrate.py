@@ -33,7 +33,8 @@ def calibrate(args: argparse.Namespace) -> tuple[int, dict | None]:
         "reprojection_px": {"before": vision_cal["reprojection_before_px"], "after": vision_cal["reprojection_after_px"]},
         "M_left": vision_cal["M_left"], "M_right": vision_cal["M_right"], "H": plane["H"],
         "beam_3d_rms_um": float(np.sqrt(np.mean(beam ** 2))) if beam.size else None, "beam_frames": int(beam.size),
-        "scenario": args.scenario, "fidelity": session.get("fidelity"), "seed": args.seed, "tip_detector_px": detector,
+        "scenario": args.scenario, "fidelity": session.get("fidelity"),
+        "algorithm": session.get("algorithm", vision_cal.get("algorithm", "micron")), "seed": args.seed, "tip_detector_px": detector,
         "refined_tip_reprojection_px": plane.get("refined_tip_reprojection_px"),
     })
     result["plane"].update(inliers=plane.get("inliers"), samples=plane.get("samples"), rms_um=plane.get("rms_um"))
@@ -47,7 +48,7 @@ def report(r: dict) -> str:
     o = r["tip_offset_mm"]
     p = r["plane"]
     return "\n".join([
-        f"calibration  scenario {r['scenario']} ({r.get('fidelity')} rig) seed {r['seed']}",
+        f"calibration  scenario {r['scenario']} ({r.get('fidelity')} rig, {r.get('algorithm', 'micron')} algorithm) seed {r['seed']}",
         f"  reprojection error   before {r['reprojection_px']['before']:.3f} px   after {r['reprojection_px']['after']:.3f} px",
         (f"  tip detector         {r['tip_detector_px']['mean_px']:.3f} px mean vs the true tip "
          f"(spread u, v: {r['tip_detector_px']['std_uv_px'][0]:.3f}, {r['tip_detector_px']['std_uv_px'][1]:.3f} px;"
@@ -60,7 +61,8 @@ def report(r: dict) -> str:
         f"{p['depth_error_um']:.1f} um max, {p['depth_error_rms_um']:.1f} um rms   ({p['inliers']}/{p['samples']} inliers)",
         (f"  matrices refined     with the sweep's beam spots on the probe's ray; the tips reproject to "
          f"{r['refined_tip_reprojection_px']:.3f} px with them" if r.get("refined_tip_reprojection_px") is not None
-         else "  matrices refined     no (a loaded calibration, or no poses)"),
+         else "  matrices refined     no (" + ("the paper's algorithm refines nothing" if r.get("algorithm") == "paper"
+                                               else "a loaded calibration, or no poses") + ")"),
         f"  beam 3D vs truth     {r['beam_3d_rms_um']:.1f} um rms over {r['beam_frames']} frame pairs"
         " (the sweep's detections, final matrices)"
         if r["beam_3d_rms_um"] is not None else "  beam 3D vs truth     no calibrated frames",

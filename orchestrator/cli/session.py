@@ -217,7 +217,7 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
                                        rate_hz=float(args.rate_hz), seed=int(args.seed),
                                        pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
                                        out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""),
-                                       fidelity=fidelity_spec(args))
+                                       fidelity=fidelity_spec(args), algorithm=getattr(args, "algorithm", "micron"))
                 t0 = time.monotonic()
                 run = SessionRun(endpoint, quiet=args.quiet, view=view)
                 phase = run.run(cmd, args.timeout)
@@ -293,7 +293,13 @@ def _effects() -> tuple[str, ...]:
     return EFFECTS
 
 
-def add_session_args(p: argparse.ArgumentParser) -> None:
+def add_session_args(p: argparse.ArgumentParser, algorithms: tuple[str, ...] = m.ALGORITHMS,
+                     default_algorithm: str = "micron") -> None:
+    p.add_argument("--algorithm", choices=algorithms, default=default_algorithm,
+                   help="the pipeline: micron (this project's) or paper (the paper's section II as written: "
+                        "fixed-z DLT and eqs. 1-4's fit, stereo beam spots + RANSAC, eq. 13 from the tip with eq. 15 "
+                        f"at kz = 1, a Kalman filter on vision alone; docs/paper-baseline.md); default {default_algorithm}; "
+                        "recorded in result.json and calibration.json and printed in the row")
     p.add_argument("--fidelity", choices=("realistic", "ideal"), default=DEFAULT_FIDELITY,
                    help="the simulated rig: realistic (hidden geometry, motors, latency, optics) or ideal "
                         f"(the software's own model; default {DEFAULT_FIDELITY}); recorded in result.json")

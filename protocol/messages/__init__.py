@@ -6,7 +6,7 @@ truth; vocab for the words and limits they share)."""
 from __future__ import annotations
 
 from protocol.codec import Message
-from protocol.messages.vocab import (BEAM_REASONS, DEVICE_REFUSAL_REASONS, DRIVER_STATES, MAX_RATE_HZ,
+from protocol.messages.vocab import (ALGORITHMS, BEAM_REASONS, DEVICE_REFUSAL_REASONS, DRIVER_STATES, MAX_RATE_HZ,
                                      MAX_THRESHOLD_UM, PHASES, REFUSAL_REASONS)
 from protocol.messages.device import (AsapPose, CameraFrame, LaserEvent, DeviceStatus, Goal, LaserFire,
                                       DeviceEnable, ArmRequest, SessionPermit, OperatorTargets, SimReset)
@@ -22,6 +22,6 @@ ALL_MESSAGES: tuple[type[Message], ...] = tuple(
     c for c in list(globals().values()) if isinstance(c, type) and issubclass(c, Message) and c is not Message)
 REGISTRY: dict[str, type[Message]] = {c.SCHEMA: c for c in ALL_MESSAGES}
 
-__all__ = ["Message", "BEAM_REASONS", "DEVICE_REFUSAL_REASONS", "DRIVER_STATES", "MAX_RATE_HZ",
+__all__ = ["Message", "ALGORITHMS", "BEAM_REASONS", "DEVICE_REFUSAL_REASONS", "DRIVER_STATES", "MAX_RATE_HZ",
            "MAX_THRESHOLD_UM", "PHASES", "REFUSAL_REASONS", "start_problem", "ALL_MESSAGES", "REGISTRY",
            *(c.__name__ for c in ALL_MESSAGES)]

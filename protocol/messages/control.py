@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.codec import A, F, Invalid, Message
-from protocol.messages.vocab import MAX_RATE_HZ, MAX_THRESHOLD_UM
+from protocol.messages.vocab import ALGORITHMS, MAX_RATE_HZ, MAX_THRESHOLD_UM
 
 
 # ---------------------------------------------------------------- controller
@@ -79,6 +79,9 @@ class ControllerProgram(Message):
     operator_enable: bool = F("bool", doc="the operator's enable (foot switch)")
     run_id: int = F("int", default=-1, doc="the run of the device clock it is for (AsapPose.run_id): the "
                     "controller starts it on that run's poses only (-1: on whichever run is current)")
+    algorithm: str = F("str", default="micron", choices=ALGORITHMS, doc="the servo and beam estimate a treat "
+                       "program runs with: micron (the controller's configured law) or paper (eq. 13 from the "
+                       "measured tip, eq. 15 at kz = 1, the beam from a Kalman filter on vision alone)")
 
     def validate(self) -> None:
         n = len(self.waypoints)

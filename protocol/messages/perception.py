@@ -7,7 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from protocol.codec import A, F, Message
-from protocol.messages.vocab import BEAM_REASONS
+from protocol.messages.vocab import ALGORITHMS, BEAM_REASONS
 
 
 # ---------------------------------------------------------------- vision
@@ -72,6 +72,9 @@ class VisionRequest(Message):
     start_ns: int = F("int", unit="ns")
     end_ns: int = F("int", unit="ns")
     path: str = F("str", doc="calibration file for load_calibration")
+    algorithm: str = F("str", default="micron", choices=ALGORITHMS, doc="calibrate/reconstruct: micron (this "
+                       "project's refinements) or paper (fixed-z DLT then eqs. 1-4's Nelder-Mead fit; stereo "
+                       "beam spots and RANSAC)")
 
 
 @dataclass

@@ -7,7 +7,7 @@ import numpy as np
 
 from protocol.codec import A, F, Invalid, Message
 from protocol.messages.control import Zone
-from protocol.messages.vocab import MAX_RATE_HZ, MAX_THRESHOLD_UM, PHASES
+from protocol.messages.vocab import ALGORITHMS, MAX_RATE_HZ, MAX_THRESHOLD_UM, PHASES
 
 
 # ---------------------------------------------------------------- session
@@ -27,6 +27,9 @@ class SessionCommand(Message):
     until: str = F("str", choices=("", "reconstruct"), doc="'' for the whole session; 'reconstruct' stops after it")
     fidelity: str = F("str", default="ideal", doc="the simulated rig: ideal (default), realistic, or "
                       "realistic-<effect>-... with those effects off (ignored by real hardware)")
+    algorithm: str = F("str", default="micron", choices=ALGORITHMS, doc="the pipeline: micron (this project's, "
+                       "default) or paper (the paper's section II as written); vision and the controller get it "
+                       "with their requests and programs")
 
     def validate(self) -> None:
         if self.command != "start":

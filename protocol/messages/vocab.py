@@ -28,5 +28,8 @@ DEVICE_REFUSAL_REASONS = (
     "pulse_in_progress",
     "device_inactive",
 )
+# The pipeline a session runs (SessionCommand.algorithm, passed on in VisionRequest and ControllerProgram):
+# "micron" is this project's own; "paper" the paper's section II as written (docs/paper-baseline.md).
+ALGORITHMS = ("micron", "paper")
 PHASES = ("idle", "calibrate", "reconstruct", "plan", "treat", "report", "done", "paused", "aborted")
 DRIVER_STATES = ("unconfigured", "inactive", "active", "finalized", "disconnected", "error")

@@ -27,5 +27,24 @@ DEFAULT_CONFIG: dict = {
     "kalman_gate_chi2": 16.0,  # innovation gate (None: off)
     "kalman_gate_resets_after": 3,  # this many gated frames in a row re-initialise the bias
     "pose_history_s": 0.5,  # geometric predictions kept for late vision results
+    "beam_estimate": "fused",  # "fused": geometry at the pose rate + a Kalman bias from vision (kalman.py);
+    #                            "vision": the paper's Kalman filter on vision alone between frames
+    "vision_kf_q_mm2_per_s3": 1.0,  # "vision": white-acceleration density of the spot's motion (assumption)
+    "depth_axis": "goal",  # eq. 15's n_tool: "goal" (the candidate goal's axis through the RCM, so the depth
+    #                        move leaves the beam put) or "target" (eq. 12's, RCM to target: the paper's)
     "offset_mm": NOMINAL_TIP_OFFSET_MM,  # until set_calibration
+}
+
+# What a treat program's `algorithm` (ControllerProgram.algorithm) changes in the configuration above.
+# "micron" is the configuration as given; "paper" is the paper's section II.D as written: eq. 13 from the
+# measured tip, eq. 15 at kz = 1 along eq. 12's n_tool, the beam from a Kalman filter on vision alone.
+# Its gains are its own (the paper gives none; Pd is taken as 0): from the tip, kp is the fraction of the
+# beam error put into the goal's lead, so the tip moves at ~2 pi f_loop kp e (5 /s with the Stewart
+# platform's 40 Hz loop), and the vision-only estimate is 20-50 ms late: in the toy loop (100 Hz plant)
+# kp 0.03-0.05 oscillated and burnt nothing, 0.01-0.02 burnt every target (docs/paper-baseline.md).
+# controller.yaml's `algorithms:` may add to or change these.
+ALGORITHMS: dict[str, dict] = {
+    "micron": {},
+    "paper": {"pd_base": "tip", "kz": 1.0, "kp": 0.02, "kd": 0.0, "beam_estimate": "vision",
+              "depth_axis": "target", "vision_kf_q_mm2_per_s3": 1.0},
 }

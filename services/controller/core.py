@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import interlock as il
-from .config import DEFAULT_CONFIG
+from .config import ALGORITHMS, DEFAULT_CONFIG
 from .inputs import Inputs
 from .outputs import BurnRecord, ControllerState, FireRequest, GoalCommand, TickOutput
 from .programs import Hold, Trajectory, Treat, checked, interpolate
@@ -41,18 +41,32 @@ def _clip_norm(v: np.ndarray, max_norm: float) -> np.ndarray:
     return v if n <= max_norm else v * (max_norm / n)
 
 
+def _checked_config(config: dict | None) -> dict:
+    cfg = dict(DEFAULT_CONFIG)
+    for k, v in (config or {}).items():
+        if k not in DEFAULT_CONFIG:
+            raise ValueError(f"unknown controller config key {k!r}; known: {sorted(DEFAULT_CONFIG)}")
+        cfg[k] = v
+    if cfg["pd_base"] not in ("goal", "tip"):
+        raise ValueError(f"pd_base must be 'goal' or 'tip', not {cfg['pd_base']!r}")
+    if cfg["depth_axis"] not in ("goal", "target"):
+        raise ValueError(f"depth_axis must be 'goal' or 'target', not {cfg['depth_axis']!r}")
+    return cfg
+
+
 class Controller:
-    def __init__(self, config: dict | None = None):
-        cfg = dict(DEFAULT_CONFIG)
-        for k, v in (config or {}).items():
-            if k not in DEFAULT_CONFIG:
-                raise ValueError(f"unknown controller config key {k!r}; known: {sorted(DEFAULT_CONFIG)}")
-            cfg[k] = v
-        if cfg["pd_base"] not in ("goal", "tip"):
-            raise ValueError(f"pd_base must be 'goal' or 'tip', not {cfg['pd_base']!r}")
+    def __init__(self, config: dict | None = None, algorithms: dict | None = None):
+        """config: DEFAULT_CONFIG's keys; algorithms: name -> keys it changes, over config.ALGORITHMS."""
+        cfg = _checked_config(config)
+        self.base_config = dict(config or {})
+        self.algorithms = {k: dict(v) for k, v in ALGORITHMS.items()}
+        for name, over in (algorithms or {}).items():
+            self.algorithms.setdefault(str(name), {}).update(over or {})
+        for name, over in self.algorithms.items():
+            _checked_config({**self.base_config, **over})   # a bad key fails here, not at a treatment
+        self.algorithm = "micron"
         self.config = cfg
         self.inputs = Inputs(cfg)
-        self.estimator = self.inputs.estimator
         self.interlock = il.Interlock()
         self._phase = "idle"
         self._operator_enable = False
@@ -79,7 +93,23 @@ class Controller:
         self._err_um: float | None = None
         self._meas_err_um: float | None = None
 
+    @property
+    def estimator(self):
+        """The beam estimate now (kalman.BeamEstimator or, for the paper's, kalman.VisionBeamFilter)."""
+        return self.inputs.estimator
+
     # --- settings -----------------------------------------------------------------------------
+    def set_algorithm(self, name: str) -> None:
+        """Run the next programs as `name` (config.ALGORITHMS): the configuration with that algorithm's
+        keys over it. A change of estimate forgets the old one's state (set_calibration would, too)."""
+        if name not in self.algorithms:
+            raise ValueError(f"unknown algorithm {name!r}; known: {sorted(self.algorithms)}")
+        if name == self.algorithm:
+            return
+        cfg = _checked_config({**self.base_config, **self.algorithms[name]})
+        self.algorithm, self.config = name, cfg
+        self.inputs.configure(cfg)
+
     def set_calibration(self, offset_mm, image_lag_s: float = 0.0) -> None:
         """New tool offset (eq. 3) and image lag: the learnt bias belonged to the old ones, so it is forgotten."""
         self.inputs.set_calibration(offset_mm, image_lag_s)
@@ -372,8 +402,10 @@ class Controller:
         self._prev_e = e
         base = self._goal_tip if (cfg["pd_base"] == "goal" and self._goal_tip is not None) else tip
         goal = pd_goal(base, e, de, cfg["kp"], cfg["kd"], plane.normal)  # eq. 13
-        # Eq. 15 along the candidate goal's own axis through the RCM, so the depth move leaves the beam put.
-        goal = depth_corrected_goal(goal, d_lim_mm, self.inputs.d_tip, unit(rcm - goal), gain=cfg["kz"])
+        # Eq. 15 along the candidate goal's own axis through the RCM, so the depth move leaves the beam put
+        # ("goal"), or along eq. 12's n_tool, RCM to target, as the paper writes it ("target").
+        n_tool = unit(rcm - goal) if cfg["depth_axis"] == "goal" else unit(rcm - target)
+        goal = depth_corrected_goal(goal, d_lim_mm, self.inputs.d_tip, n_tool, gain=cfg["kz"])
         goal = tip + _clip_norm(goal - tip, cfg["max_goal_lead_mm"])
         return goal, "servo"
 

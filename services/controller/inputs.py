@@ -10,7 +10,7 @@ from collections import deque
 
 import numpy as np
 
-from .kalman import BeamEstimator
+from .kalman import BeamEstimator, VisionBeamFilter
 from .programs import vec3
 from .servo import NoIntersection, Plane, beam_from_pose, intersect_probe_with_plane, tip_from_pose
 
@@ -21,14 +21,23 @@ def _is_rigid(T: np.ndarray) -> bool:
             and np.allclose(R.T @ R, np.eye(3), atol=1e-6) and np.linalg.det(R) > 0)
 
 
+def make_estimator(cfg: dict):
+    """The beam estimate the configuration names: "fused" (geometry + vision's bias) or "vision" alone."""
+    if cfg["beam_estimate"] == "vision":
+        return VisionBeamFilter(cfg["vision_kf_q_mm2_per_s3"], cfg["kalman_r_mm2"])
+    if cfg["beam_estimate"] != "fused":
+        raise ValueError(f"beam_estimate must be 'fused' or 'vision', not {cfg['beam_estimate']!r}")
+    return BeamEstimator(
+        cfg["kalman_q_mm2_per_s"], cfg["kalman_r_mm2"], p0_mm2=cfg["kalman_p0_mm2"],
+        velocity=cfg["kalman_velocity"], history_s=cfg["pose_history_s"],
+        gate_chi2=cfg["kalman_gate_chi2"], gate_resets_after=cfg["kalman_gate_resets_after"])
+
+
 class Inputs:
     def __init__(self, cfg: dict):
         self.config = cfg
         self.offset = vec3("offset_mm", cfg["offset_mm"])
-        self.estimator = BeamEstimator(
-            cfg["kalman_q_mm2_per_s"], cfg["kalman_r_mm2"], p0_mm2=cfg["kalman_p0_mm2"],
-            velocity=cfg["kalman_velocity"], history_s=cfg["pose_history_s"],
-            gate_chi2=cfg["kalman_gate_chi2"], gate_resets_after=cfg["kalman_gate_resets_after"])
+        self.estimator = make_estimator(cfg)
         self.plan_plane: Plane | None = None
         # tracker
         self.T = np.eye(4)
@@ -48,6 +57,15 @@ class Inputs:
         self.bad_poses = 0
 
     # --- settings -----------------------------------------------------------------------------
+    def configure(self, cfg: dict) -> None:
+        """Another configuration (an algorithm's): a new estimator of its kind, on the current plane."""
+        lag_ns = self.estimator.image_lag_ns
+        self.config = cfg
+        self.estimator = make_estimator(cfg)
+        self.estimator.image_lag_ns = lag_ns
+        if self.plan_plane is not None:
+            self.estimator.set_normal(self.plan_plane.normal)
+
     def set_calibration(self, offset_mm, image_lag_s: float = 0.0) -> None:
         """New tool offset (eq. 3) and image lag: the learnt bias belonged to the old ones, so it is forgotten."""
         self.offset = vec3("offset_mm", offset_mm)

@@ -227,3 +227,99 @@ class BeamEstimator:
         """Re-apply the new bias to the latest geometric prediction, so estimate_mm is current."""
         if self._geo and self._estimate_stamp_ns is not None and self._estimate is not None:
             self._estimate = self._geo[-1] + self.bias_mm(self._estimate_stamp_ns)
+
+
+class VisionBeamFilter:
+    """The paper's estimate (II.D, last paragraph): the beam spot from vision alone, a constant-velocity
+    Kalman filter corrected by each frame at its stamp and extrapolated to every pose tick in between.
+    No geometry enters it (the ASAP pose, the offset and the plane predict nothing here); the same
+    interface as BeamEstimator, so the controller runs with either (config "beam_estimate").
+
+    q_acc_mm2_per_s3: white-acceleration density of the spot's motion (assumption); r_mm2: one vision
+    measurement's variance per axis; normal: the plane's, the spot's motion is kept in it.
+    """
+
+    def __init__(self, q_acc_mm2_per_s3: float = 1.0, r_mm2: float = 1e-4, *, normal=None,
+                 v0_mm2_per_s2: float = 1.0, max_extrapolation_s: float = 0.1):
+        if q_acc_mm2_per_s3 < 0 or r_mm2 <= 0 or v0_mm2_per_s2 <= 0:
+            raise ValueError("q must be >= 0, r and v0 > 0")
+        self.q = float(q_acc_mm2_per_s3)
+        self.r_mm2 = float(r_mm2)
+        self.v0_mm2_per_s2 = float(v0_mm2_per_s2)
+        self.max_extrapolation_ns = int(max_extrapolation_s * 1e9)
+        self._normal = None if normal is None else unit(normal)
+        self.image_lag_ns = 0        # kept for the interface: the paper's filter knows no image lag
+        self.n_updates = 0
+        self.n_rejected = 0
+        self._geo: np.ndarray | None = None
+        self.reset()
+
+    def reset(self) -> None:
+        self._x: np.ndarray | None = None    # (6,) position mm, velocity mm/s
+        self._P = np.eye(6)
+        self._last_update_ns: int | None = None
+        self._estimate: np.ndarray | None = None
+
+    def set_normal(self, normal) -> None:
+        self._normal = None if normal is None else unit(normal)
+
+    @property
+    def last_update_stamp_ns(self) -> int | None:
+        return self._last_update_ns
+
+    @property
+    def estimate_mm(self) -> np.ndarray | None:
+        return None if self._estimate is None else self._estimate.copy()
+
+    @property
+    def calibrated(self) -> bool:
+        return self._last_update_ns is not None
+
+    def _in_plane(self, v: np.ndarray) -> np.ndarray:
+        return v if self._normal is None else project_onto_plane(v, self._normal)
+
+    def position_at(self, stamp_ns: int) -> np.ndarray | None:
+        """The filtered spot extrapolated to stamp_ns (no further than max_extrapolation_s)."""
+        if self._x is None:
+            return None
+        dt_ns = min(max(int(stamp_ns) - self._last_update_ns, 0), self.max_extrapolation_ns)
+        return self._x[:3] + self._in_plane(self._x[3:]) * (dt_ns * 1e-9)
+
+    def bias_mm(self, stamp_ns: int | None = None) -> np.ndarray:
+        """Diagnostic only: how far the vision estimate is from the geometric prediction of the last tick."""
+        if self._estimate is None or self._geo is None:
+            return np.zeros(3)
+        return self._in_plane(self._estimate - self._geo)
+
+    def bias_sigma_mm(self) -> float:
+        return float(np.sqrt(max(np.trace(self._P[:3, :3]), 0.0)))
+
+    def predict(self, stamp_ns: int, geometric_beam_mm=None) -> np.ndarray | None:
+        """The estimate at this pose tick; the geometric prediction is kept for the diagnostic only."""
+        self._geo = None if geometric_beam_mm is None else np.asarray(geometric_beam_mm, dtype=float).reshape(3)
+        self._estimate = self.position_at(stamp_ns)
+        return self.estimate_mm
+
+    def update(self, frame_stamp_ns: int, measured_beam_mm) -> bool:
+        frame_stamp_ns = int(frame_stamp_ns)
+        if self._last_update_ns is not None and frame_stamp_ns <= self._last_update_ns:
+            self.n_rejected += 1
+            return False
+        z = np.asarray(measured_beam_mm, dtype=float).reshape(3)
+        if self._x is None:
+            self._x = np.concatenate([z, np.zeros(3)])
+            self._P = np.diag([self.r_mm2] * 3 + [self.v0_mm2_per_s2] * 3)
+        else:
+            dt = (frame_stamp_ns - self._last_update_ns) * 1e-9
+            F = np.eye(6)
+            F[:3, 3:] = np.eye(3) * dt
+            Q = np.kron(np.array([[dt**3 / 3.0, dt**2 / 2.0], [dt**2 / 2.0, dt]]) * self.q, np.eye(3))
+            x, P = F @ self._x, F @ self._P @ F.T + Q
+            H = np.hstack([np.eye(3), np.zeros((3, 3))])
+            S = H @ P @ H.T + np.eye(3) * self.r_mm2
+            K = P @ H.T @ np.linalg.inv(S)
+            self._x = x + K @ (z - H @ x)
+            self._P = (np.eye(6) - K @ H) @ P
+        self._last_update_ns = frame_stamp_ns
+        self.n_updates += 1
+        return True

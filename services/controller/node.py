@@ -58,6 +58,7 @@ class ControllerNode:
     def __init__(self, node: Node, config: dict):
         self.node = node
         self.core_config = config.get("controller", {})
+        self.algorithms = config.get("algorithms", {})   # over services.controller.config.ALGORITHMS
         ncfg = config.get("node", {})
         self.latency_ns = int(ncfg.get("vision_latency_ms", 20.0) * 1e6)
         self.state_every = int(ncfg.get("state_every_ticks", 20))
@@ -88,7 +89,7 @@ class ControllerNode:
     def _reset_world(self) -> None:
         """A new device clock (a simulator reset): nothing of the old run carries over."""
         phase = getattr(self, "core", None) and self.core.phase
-        self.core = Controller(self.core_config)
+        self.core = Controller(self.core_config, self.algorithms)
         if phase:
             self.core.set_phase(phase)
         self.calibrations: dict[int, m.Calibration] = getattr(self, "calibrations", {})
@@ -349,6 +350,11 @@ class ControllerNode:
             return
         self.program_msg = msg
         self.node_fault = ""
+        if msg.kind == "treat":
+            self.core.set_algorithm(msg.algorithm)   # the session's pipeline: its servo and beam estimate
+            log.info("controller: treat program %d runs the %s algorithm (pd_base %s, kz %g, beam estimate %s)",
+                     msg.program_id, msg.algorithm, self.core.config["pd_base"], self.core.config["kz"],
+                     self.core.config["beam_estimate"])
         if msg.calibration_id >= 0:
             cal = self.calibrations[msg.calibration_id]
             self.core.set_calibration(cal.tip_offset_mm, float(cal.image_lag_s))

@@ -125,6 +125,7 @@ class CalibrationResult:
     objective_px2: float               # eq. 4 on the inliers at the optimum
     notes: list[str] = field(default_factory=list)
     image_lag_s: float = 0.0           # how much older a frame's content is than its pose (fitted, or 0)
+    algorithm: str = "micron"          # the pipeline that made it (VisionHistory.calibrate): micron or paper
 
     def tip_mm(self, p_mm: np.ndarray, R: np.ndarray) -> np.ndarray:
         """Tip position(s) for platform pose(s) with the calibrated offset."""

@@ -140,7 +140,7 @@ class VisionNode:
         try:
             if req.action == "calibrate":
                 self.drain_until(req.end_ns)
-                cal, report = self.history.calibrate(req.start_ns, req.end_ns, self.next_id)
+                cal, report = self.history.calibrate(req.start_ns, req.end_ns, self.next_id, req.algorithm)
                 self.next_id += 1
                 self.set_calibration(cal)
                 self.calibration_path = req.path
@@ -148,7 +148,8 @@ class VisionNode:
                 return m.VisionReply(ok=True, error="", calibration=cal, surface=None, report=report)
             if req.action == "reconstruct":
                 self.drain_until(req.end_ns)
-                surf, report = self.history.reconstruct(req.start_ns, req.end_ns, self.pipeline, self.next_id)
+                surf, report = self.history.reconstruct(req.start_ns, req.end_ns, self.pipeline, self.next_id,
+                                                        req.algorithm)
                 self.next_id += 1
                 cal = None
                 if report.get("matrices_refined"):

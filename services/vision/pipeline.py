@@ -47,6 +47,12 @@ class PairResult:
     beam_right: object = None
 
 
+def _algorithm(name: str) -> str:
+    if name not in m.ALGORITHMS:
+        raise ValueError(f"unknown algorithm {name!r}; known: {', '.join(m.ALGORITHMS)}")
+    return name
+
+
 def failed_pair() -> PairResult:
     """The answer for a frame pair whose processing raised: an invalid beam, so nothing fires on it."""
     return PairResult(None, None, False, "processing_error", None, None, None, False, None)
@@ -206,13 +212,17 @@ class VisionHistory:
         v, w = self.velocities(stamps_ns)
         return shift_poses(p_mm, R, v, w, lag)
 
-    def window(self, start_ns: int, end_ns: int):
-        """(stamp, result, pose) in the window; the pose is the mean around the trigger when known."""
-        return [(s, r, self.mean_poses.get(s, p) if p is not None else None)
+    def window(self, start_ns: int, end_ns: int, mean: bool = True):
+        """(stamp, result, pose) in the window; the pose is the mean around the trigger when known and
+        `mean`, else the ASAP sample filed with the frame."""
+        return [(s, r, self.mean_poses.get(s, p) if p is not None and mean else p)
                 for s, r, p in self.items if start_ns <= s <= end_ns]
 
-    def calibrate(self, start_ns: int, end_ns: int, calibration_id: int) -> tuple[m.Calibration, dict]:
-        stamped = [(st, r, p) for st, r, p in self.window(start_ns, end_ns) if r.tip_valid and p is not None]
+    def calibrate(self, start_ns: int, end_ns: int, calibration_id: int,
+                  algorithm: str = "micron") -> tuple[m.Calibration, dict]:
+        paper = _algorithm(algorithm) == "paper"
+        stamped = [(st, r, p) for st, r, p in self.window(start_ns, end_ns, mean=not paper)
+                   if r.tip_valid and p is not None]
         rows = [(r, p) for _, r, p in stamped]
         if len(rows) < 12:
             raise ValueError(f"only {len(rows)} frame pairs with the tip found in both images and a pose "
@@ -220,6 +230,8 @@ class VisionHistory:
         p = np.array([pose[0] for _, pose in rows])
         R = np.array([pose[1] for _, pose in rows])
         stamps = [st for st, _, _ in stamped]
+        if paper:
+            return self.calibrate_paper(stamped, p, R, calibration_id)
         v, w = self.velocities(stamps)
         # The tip detector's end-cap model depends on how the probe faces the camera; the ASAP
         # rotation of each frame says (a fixed guess biases the recovered offset by ~130 um).
@@ -239,20 +251,37 @@ class VisionHistory:
             sides.append(np.array([tip_finder.tip_px_with_aspect(getattr(r, name), tip_finder.end_aspect_for_axis(a, centre, t))
                                    for (r, _), a, t in zip(rows, axis, tips)]))
         tl, tr = sides
-        res = calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM, v_mm_s=v, w_rad_s=w)
+        res = dataclasses.replace(calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM, v_mm_s=v, w_rad_s=w),
+                                  algorithm="micron")
         self.last_calibration = res
         keep = res.inlier_mask
         p_seen, R_seen = shift_poses(p, R, v, w, res.image_lag_s)
         self.calibration_points = (tip_positions_mm(p_seen[keep], R_seen[keep], res.tip_offset_mm), tl[keep], tr[keep])
-        report = {"samples": res.samples, "inliers": res.inliers,
-                  "reprojection_px": {"before": res.reprojection_before_px, "after": res.reprojection_after_px},
-                  "tip_offset_mm": res.tip_offset_mm.tolist(), "offset_std_mm": res.offset_std_mm.tolist(),
-                  "image_lag_ms": res.image_lag_s * 1e3,
-                  "converged": bool(res.converged), "notes": list(res.notes),
-                  # the corrected detections the fit used, so a truth check can measure the detector
-                  "tip_px": {"stamp_ns": [int(st) for st, _, _ in stamped],
-                             "left": np.round(tl, 4).tolist(), "right": np.round(tr, 4).tolist()}}
-        return self.to_message(res, calibration_id), report
+        return self.to_message(res, calibration_id), self._calibration_report(res, stamped, tl, tr)
+
+    def calibrate_paper(self, stamped, p: np.ndarray, R: np.ndarray, calibration_id: int) -> tuple[m.Calibration, dict]:
+        """The paper's II.B as written: the tip detections as the detector gives them, each with the ASAP
+        sample filed with its frame (no mean over the trigger's window), a DLT per camera with the fixed
+        nominal offset [0, 0, l0] (`reprojection_before_px`), then eqs. 1-4's joint Nelder-Mead fit of
+        (theta_x, theta_y, l0). None of this project's additions: no outlier gate, no image lag, no
+        per-camera end-cap correction, no refinement with the beam spots later (calibrate.py)."""
+        tl = np.array([r.tip_left_px for _, r, _ in stamped])
+        tr = np.array([r.tip_right_px for _, r, _ in stamped])
+        res = dataclasses.replace(calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM, robust=False), algorithm="paper")
+        self.last_calibration = res
+        self.calibration_points = None     # nothing refines this calibration
+        return self.to_message(res, calibration_id), self._calibration_report(res, stamped, tl, tr)
+
+    @staticmethod
+    def _calibration_report(res: CalibrationResult, stamped, tl: np.ndarray, tr: np.ndarray) -> dict:
+        return {"algorithm": res.algorithm, "samples": res.samples, "inliers": res.inliers,
+                "reprojection_px": {"before": res.reprojection_before_px, "after": res.reprojection_after_px},
+                "tip_offset_mm": res.tip_offset_mm.tolist(), "offset_std_mm": res.offset_std_mm.tolist(),
+                "image_lag_ms": res.image_lag_s * 1e3,
+                "converged": bool(res.converged), "notes": list(res.notes),
+                # the (corrected) detections the fit used, so a truth check can measure the detector
+                "tip_px": {"stamp_ns": [int(st) for st, _, _ in stamped],
+                           "left": np.round(tl, 4).tolist(), "right": np.round(tr, 4).tolist()}}
 
     @staticmethod
     def to_message(res: CalibrationResult, calibration_id: int) -> m.Calibration:
@@ -264,16 +293,20 @@ class VisionHistory:
                              image_lag_s=float(res.image_lag_s))
 
     def reconstruct(self, start_ns: int, end_ns: int, pipeline: FramePipeline,
-                    surface_id: int) -> tuple[m.Surface, dict]:
+                    surface_id: int, algorithm: str = "micron") -> tuple[m.Surface, dict]:
+        """The plane of the sweep's beam spots (RANSAC). micron: the spots on the probe's ray unless they
+        scatter more than the stereo ones, then the matrices refined with them; paper: the stereo
+        triangulation of the spots (eq. 5) alone, and nothing refined."""
         if not pipeline.calibrated:
             raise ValueError("reconstruction needs a calibration first")
+        paper = _algorithm(algorithm) == "paper"
         stamped = [(st, r, pose) for st, r, pose in self.window(start_ns, end_ns)
                    if r.beam_valid and r.beam_mm is not None]
         if len(stamped) < 10:
             raise ValueError(f"only {len(stamped)} beam positions between {start_ns} and {end_ns} ns (need 10)")
         posed = [(st, r, pose) for st, r, pose in stamped if pose is not None]
         # a frame whose pose was lost (real time, a dropped sample) just leaves the ray fit
-        on_ray = pipeline.tip_offset_mm is not None and len(posed) >= 10
+        on_ray = not paper and pipeline.tip_offset_mm is not None and len(posed) >= 10
         if on_ray:
             rows = [(r, pose) for _, r, pose in posed]
             bl, br = np.array([r.beam_left_px for r, _ in rows]), np.array([r.beam_right_px for r, _ in rows])
@@ -303,7 +336,7 @@ class VisionHistory:
         surf = m.Surface(surface_id=surface_id, normal=plane.normal, point_mm=plane.point_mm, axis_u=plane.axis_u,
                          axis_v=plane.axis_v, inliers=int(plane.inlier_count), samples=int(plane.samples),
                          rms_mm=float(plane.rms_mm), H=H)
-        report = {"samples": int(plane.samples), "inliers": int(plane.inlier_count),
+        report = {"algorithm": "paper" if paper else "micron", "samples": int(plane.samples), "inliers": int(plane.inlier_count),
                   "rms_um": float(plane.rms_mm * 1e3), "points": "probe_ray" if on_ray else "stereo",
                   "scatter_um": {k: float(np.sqrt(v) * 1e3) for k, v in cost.items()},
                   "matrices_refined": refined is not None}

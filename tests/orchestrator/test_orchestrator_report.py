@@ -168,3 +168,23 @@ def test_bench_resume_keeps_only_completed_valid_runs(tmp_path):
     assert _completed(run) is None                                   # a broken result is redone
     (run / "result.json").write_text("")
     assert _completed(run) is None
+
+
+def test_table1_puts_the_papers_algorithm_beside_ours_per_setting():
+    ours = [_trial(seed=k, error_mm=0.01, time_s=3.0) for k in (1, 2)]
+    paper = [{**_trial(seed=k, error_mm=0.03, time_s=20.0), "algorithm": "paper"} for k in (1, 2)]
+    md, tab = table1([{**r, "algorithm": "micron"} for r in ours] + paper)
+    rows = [(r["setting"], r["algorithm"]) for r in tab["rows"]]
+    assert rows[:4] == [("clamped_20um", "micron"), ("clamped_20um", "paper"),
+                        ("clamped_50um", "micron"), ("clamped_50um", "paper")]
+    c = {r["algorithm"]: r for r in tab["rows"] if r["setting"] == "clamped_50um"}
+    assert c["micron"]["trials"] == c["paper"]["trials"] == 2
+    assert c["paper"]["ours"]["time_s"]["mean"] == pytest.approx(20.0)
+    assert c["micron"]["ours"]["time_s"]["mean"] == pytest.approx(3.0)
+    assert "| clamped, 50 µm · paper | 2 |" in md and "| clamped, 50 µm · micron | 2 |" in md
+    # the row a session prints names its algorithm (older results name none)
+    assert "realistic rig  paper algorithm  seed 1 " in format_row({**paper[0], "fidelity": "realistic"})
+    # results without an algorithm are micron's: one row per setting, labelled as before
+    _, alone = table1(ours)
+    assert [r["algorithm"] for r in alone["rows"]][:2] == ["micron", "micron"]
+    assert alone["rows"][1]["label"] == "clamped, 50 µm"

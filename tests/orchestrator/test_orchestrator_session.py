@@ -196,3 +196,25 @@ def test_report_with_scoring_but_no_postop_image_does_not_wait_for_one(tmp_path)
     s = result["summary"]
     assert s["burnt"] == s["planned"] == len(result["targets"]) and s["mean_um"] == pytest.approx(14.1)
     assert result["image_summary"] is None and "no post-operative image" in result["image_scoring"]
+
+
+def test_the_sessions_algorithm_goes_to_vision_and_the_controller_and_into_the_result(tmp_path):
+    """`--algorithm paper` is the session's: it travels in every calibrate/reconstruct request and in the
+    treat program (the services' own configuration says what it means), and result.json records it."""
+    asked = []
+
+    class Recording(RigScript):
+        def ask_vision(self, req):
+            asked.append(req)
+            return super().ask_vision(req)
+
+    rig = Recording(lambda io: Session(io, CFG))
+    start = m.SessionCommand(**{**_start(tmp_path).__dict__, "algorithm": "paper"})
+    assert rig.session.run(start) == "done"
+    assert [(r.action, r.algorithm) for r in asked] == [("calibrate", "paper"), ("reconstruct", "paper")]
+    treats = [p for r, p in rig.sent if r == "controller/cmd" and p.kind == "treat"]
+    assert [p.algorithm for p in treats] == ["paper"]
+    result = json.loads((tmp_path / "result.json").read_text())
+    assert result["algorithm"] == "paper"
+    # micron's by default (a start without it, e.g. the web page's)
+    assert _start(tmp_path).algorithm == "micron"

@@ -8,6 +8,7 @@ One service set (started here, like `micron up`) serves both sessions: each sess
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import pty
 import re
@@ -59,9 +60,9 @@ def rig(tmp_path_factory):
         os.environ.update(saved)
 
 
-def session_args(rig, name: str) -> list[str]:
+def session_args(rig, name: str, *extra: str) -> list[str]:
     return ["session", "--scenario", "clamped", "--seed", "3", "--pattern", str(rig["pattern"]),
-            "--out", str(rig["runs"] / name), "--timeout", str(SESSION_S)]
+            "--out", str(rig["runs"] / name), "--timeout", str(SESSION_S), *extra]
 
 
 def run_in_pty(argv: list[str], env: dict, timeout_s: float = SESSION_S + 60) -> tuple[int, str]:
@@ -114,11 +115,14 @@ def test_session_on_a_terminal_shows_a_live_display_that_moves_during_calibratio
 
 
 def test_session_into_a_file_writes_plain_lines_without_control_codes(rig, tmp_path):
+    """Also the real-process check of `--algorithm paper` (this session runs the paper's pipeline): it
+    reaches vision and the controller and is recorded in result.json and calibration.json."""
     log = tmp_path / "session.log"
     env = {**rig["env"], "MICRON_PROGRESS_INTERVAL_S": "2", "MICRON_RUNS_WARN_GB": "0.000001"}
     t0 = time.monotonic()
+    run = rig["runs"] / "20260101-000002-clamped-s3"
     with open(log, "w") as f:
-        proc = subprocess.run(micron_cmd() + session_args(rig, "20260101-000002-clamped-s3"), cwd=ROOT, env=env,
+        proc = subprocess.run(micron_cmd() + session_args(rig, run.name, "--algorithm", "paper"), cwd=ROOT, env=env,
                               stdout=f, stderr=subprocess.STDOUT, timeout=SESSION_S + 60)
     wall = time.monotonic() - t0
     text = log.read_text()
@@ -135,6 +139,13 @@ def test_session_into_a_file_writes_plain_lines_without_control_codes(rig, tmp_p
     progress_lines = [line for line in lines if line.split("  ")[0] in activities]
     assert len(progress_lines) <= 2 * len(activities) + wall / 2.0 + 1, (len(progress_lines), wall, lines)
     assert any("micron runs clean" in line and "warning" in line for line in lines)   # over the tiny limit
+    result = json.loads((run / "result.json").read_text())
+    assert result["algorithm"] == "paper" and result["calibration"]["algorithm"] == "paper", result["calibration"]
+    assert result["plane"]["algorithm"] == "paper" and result["plane"]["points"] == "stereo"
+    assert json.loads((run / "calibration.json").read_text())["algorithm"] == "paper"
+    assert any(re.search(r"clamped .* paper algorithm .*burnt 4/4", line) for line in lines), lines
+    assert "treat program" in (text := (rig["tmp"] / "logs" / "controller.log").read_text()) \
+        and "runs the paper algorithm (pd_base tip, kz 1, beam estimate vision)" in text
 
 
 def test_runs_lists_shows_and_cleans_the_sessions_run_folders(rig):
