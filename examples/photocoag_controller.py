@@ -38,9 +38,12 @@ PULSE_NS = 20_000_000   # the laser's pulse the controller holds still for (the 
 
 
 class ControllerPolicy:
-    def __init__(self, max_increment_mm: float, threshold_um: float = 100.0, config_path: Path = CONTROLLER_YAML):
+    def __init__(self, max_increment_mm: float, threshold_um: float = 100.0, config_path: Path = CONTROLLER_YAML,
+                 algorithm: str = "micron"):
         cfg = yaml.safe_load(config_path.read_text()) or {}
         self.core_config = cfg.get("controller", {})
+        self.algorithms = cfg.get("algorithms", {})
+        self.algorithm = algorithm
         self.latency_ns = int(float(cfg.get("node", {}).get("vision_latency_ms", 20.0)) * 1e6)
         self.max_increment_mm = float(max_increment_mm)
         self.threshold_um = float(threshold_um)
@@ -49,7 +52,8 @@ class ControllerPolicy:
         if "images" not in obs or obs["asap"].shape[0] != 1:
             raise ValueError("the controller policy needs images=True and ticks_per_step=1")
         rig = info["rig"]
-        c = self.ctrl = Controller(self.core_config)
+        c = self.ctrl = Controller(self.core_config, self.algorithms)
+        c.set_algorithm(self.algorithm)
         c.set_calibration(rig["tip_offset_mm"], rig.get("image_lag_s", 0.0))
         c.set_plane(rig["plane_normal"], rig["plane_point_mm"])
         c.set_phase("treat")
@@ -152,18 +156,22 @@ def main(argv=None) -> int:
     p.add_argument("--threshold-um", type=float, default=100.0)
     p.add_argument("--seeds", default="1")
     p.add_argument("--calibration", default="session", choices=("session", "quick"))
+    p.add_argument("--algorithm", default="micron", choices=("micron", "paper"),
+                   help="the pipeline, as `micron session --algorithm` (docs/paper-baseline.md)")
     p.add_argument("--off-plan-um", type=float, default=None,
                    help="end the episode at a burn this far off (default the env's 250; 1e9: burn the whole plan)")
     p.add_argument("--json", type=Path)
     a = p.parse_args(argv)
+    from hardware_sim.envs.rig import session_config
+    calibration = a.calibration if a.algorithm == "micron" else {**session_config(a.calibration), "algorithm": a.algorithm}
     env = gym.make("micron/Photocoag-v0", scenario=a.scenario, fidelity=a.fidelity, images=True,
-                   calibration=a.calibration, **({} if a.off_plan_um is None else {"off_plan_um": a.off_plan_um}))
-    policy = ControllerPolicy(env.unwrapped.max_increment_mm, a.threshold_um)
+                   calibration=calibration, **({} if a.off_plan_um is None else {"off_plan_um": a.off_plan_um}))
+    policy = ControllerPolicy(env.unwrapped.max_increment_mm, a.threshold_um, algorithm=a.algorithm)
     rows = []
     for s in seeds_arg(a.seeds):
         r = run_episode(env, policy, s)
         rows.append(r)
-        print(f"{a.scenario} {a.fidelity or 'default'} {a.threshold_um:.0f} um seed {s:3d}  burnt {r['burnt']}/{r['planned']}  "
+        print(f"{a.scenario} {a.fidelity or 'default'} {a.algorithm} {a.threshold_um:.0f} um seed {s:3d}  burnt {r['burnt']}/{r['planned']}  "
               f"mean {r['mean_um'] or float('nan'):6.2f} std {r['std_um'] or float('nan'):5.2f} "
               f"max {r['max_um'] or float('nan'):6.2f} um  treat {r['treat_time_s']:.2f} s  end {r['end']}  "
               f"cpu {r['cpu_s']:.1f} s (calibration included when first seen)", flush=True)

@@ -156,6 +156,8 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
 
     cpu0 = time.process_time()
     cfg = session_config(calibration)
+    # the session's pipeline (`micron session --algorithm`): a calibration dict may name it
+    algorithm = str(cfg.get("algorithm", "micron"))
     how = cfg["scenarios"].get(scenario, {"mode": "automated", "tracking": False})
     if how.get("mode", "automated") != "automated":
         raise ValueError(f"scenario {scenario!r} is treated by a simulated person ({how['mode']}), not a policy")
@@ -191,7 +193,7 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
     tip, axis, rcm = neutral(first, NOMINAL_OFFSET_MM, above)
     scan = motion.calibration_scan(tip, rcm, surface_point_mm=tip + d_lim * axis, **cfg["calibration_scan"])
     s, e, last, _ = run(scan, NOMINAL_OFFSET_MM)
-    cal, cal_report = vis.history.calibrate(s, e, 1)
+    cal, cal_report = vis.history.calibrate(s, e, 1, algorithm)
     offset = np.asarray(cal.tip_offset_mm, float)
     vis.pipeline.set_calibration(cal.M_left, cal.M_right, offset)
 
@@ -199,7 +201,7 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
     sweep = motion.reconstruction_sweep(tip, rcm, surface_point_mm=tip + d_lim * axis, height_mm=d_lim,
                                         **cfg["reconstruction_sweep"])
     s, e, last, wp = run(sweep, offset)
-    surf, rec_report = vis.history.reconstruct(s, e, vis.pipeline, 2)
+    surf, rec_report = vis.history.reconstruct(s, e, vis.pipeline, 2, algorithm)
     M_left, M_right = vis.pipeline.M_left.copy(), vis.pipeline.M_right.copy()   # refined on the beam's spots
 
     tip, axis, rcm = neutral(last, offset, above)

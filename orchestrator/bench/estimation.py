@@ -35,7 +35,7 @@ def _tangential(d, n) -> np.ndarray:
 
 
 def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realistic", calibration: str = "quick",
-             probe: int = 24, settle_ticks: int = 120) -> dict:
+             probe: int = 24, settle_ticks: int = 120, algorithm: str = "micron") -> dict:
     from scipy.spatial.transform import Rotation
 
     from hardware_sim.envs import rig as rig_mod
@@ -45,7 +45,8 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
     from services.vision.pipeline import FramePipeline
 
     cpu0 = time.process_time()
-    prep = rig_mod.prepare(scenario, seed, fidelity, calibration)
+    prep = rig_mod.prepare(scenario, seed, fidelity, calibration if algorithm == "micron"
+                           else {**rig_mod.session_config(calibration), "algorithm": algorithm})
     k = prep.knowledge
     w = prep.world
     truth = w.truth()
@@ -104,7 +105,7 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
     cal = k.reports.get("calibration", {})
     rec = k.reports.get("reconstruction", {})
     out = {
-        "scenario": scenario, "seed": seed, "fidelity": fidelity, "calibration": calibration,
+        "scenario": scenario, "seed": seed, "fidelity": fidelity, "calibration": calibration, "algorithm": algorithm,
         "offset_err_mm": (k.tip_offset_mm - true_off).tolist(),
         "offset_err_um": float(np.linalg.norm(k.tip_offset_mm - true_off) * 1e3),
         "beam_axis_err_deg": _angle_deg(est_axis, true_axis),
@@ -125,7 +126,7 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
 
 def row_text(r: dict) -> str:
     f = lambda v: "  -  " if v is None else f"{v:6.1f}"  # noqa: E731
-    return (f"{r['fidelity']:<32} seed {r['seed']:2d}  offset {r['offset_err_um']:6.1f} um  "
+    return (f"{r['fidelity']:<32} {r.get('algorithm', 'micron'):<6} seed {r['seed']:2d}  offset {r['offset_err_um']:6.1f} um  "
             f"axis {r['beam_axis_err_deg']:.2f} deg  plane {r['plane_tilt_err_deg']:.2f} deg "
             f"(height {r['height_mean_um']:+6.1f} um)  tip {f(r['tip_um']['mean'])}  geo {f(r['geo_um']['mean'])}  "
             f"vision {f(r['vision_um']['mean'])} um (max {f(r['vision_um']['max'])})  "
@@ -148,6 +149,8 @@ def add_args(p) -> None:
     p.add_argument("--seeds", default="1", help="a seed or a range, 1-10")
     p.add_argument("--calibration", default="quick", help="session (configs/session.yaml) or quick")
     p.add_argument("--probe", type=int, default=24, help="validation frames after the plan")
+    p.add_argument("--algorithm", nargs="+", default=["micron"], choices=("micron", "paper"),
+                   help="the pipelines whose calibration and plane to evaluate (docs/paper-baseline.md)")
     p.add_argument("--json", default=None)
 
 
@@ -158,9 +161,10 @@ def run(a) -> int:
     for fid in a.fidelity:
         fid = spec(fid)
         for s in range(int(lo), int(hi or lo) + 1):
-            r = evaluate(a.scenario, s, fid, a.calibration, a.probe)
-            rows.append(r)
-            print(row_text(r), flush=True)
+            for algorithm in a.algorithm:
+                r = evaluate(a.scenario, s, fid, a.calibration, a.probe, algorithm=algorithm)
+                rows.append(r)
+                print(row_text(r), flush=True)
     if a.json:
         with open(a.json, "w") as fh:
             json.dump(rows, fh, indent=2)
