@@ -11,7 +11,7 @@ import numpy as np
 
 from services.vision.coarse import DOWNSAMPLE, CoarseFrame, _coarse_to_full, _median
 
-TIP_REASONS = ("ok", "not_found", "saturated")
+TIP_REASONS = ("ok", "not_found", "saturated", "cut_by_border")
 
 
 @dataclass
@@ -230,6 +230,11 @@ def _refine_tip(image_bgr, tip0, axis, bright, tool_level, P: TipParams, passes:
         a, width, tip, square_end = found
         if not (0 <= tip[0] <= w_img - 1 and 0 <= tip[1] <= h_img - 1) or width < 0.3 * P.width_px:
             return _no_tip("not_found")
+        if not (0.5 <= square_end[0] <= w_img - 1.5 and 0.5 <= square_end[1] <= h_img - 1.5):
+            # the shaft's mass runs into the image's edge: what ends there is the view, not the tool
+            # (a tip out of view was reported ~10 px inside the edge, the end cap's length, up to
+            # 900 px from the true tip on the realistic rig's calibration scan)
+            return _no_tip("cut_by_border")
         origin = square_end + a * P.strip_lead_px
     return TipDetection(True, float(tip[0]), float(tip[1]), "ok", a, width, tool_level, P.end_aspect)
 

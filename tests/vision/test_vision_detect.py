@@ -219,3 +219,17 @@ def test_coarse_frame_parts_match_the_whole_view():
     assert not saturated and 150 < bright < 256
     flash = np.full_like(img, 250)
     assert CoarseFrame(flash).stats(245, 0.5)[1]
+
+
+@pytest.mark.parametrize("tip_px, toward", [((-40.0, 250.0), (1.0, 0.3)), ((300.0, 640.0), (0.2, -1.0)),
+                                            ((850.0, 120.0), (-1.0, 0.5))])
+def test_a_shaft_whose_tip_is_out_of_view_is_no_tip(tip_px, toward):
+    """The tip beyond the border, the shaft across the view: its end in the image is the border's, so
+    no tip (before: a "tip" ~10 px inside the edge, the end cap's length; on the realistic rig's scan
+    such detections were 50-900 px from the true tip). A real tip close to the border is still one."""
+    img = render_scene(31, "paper", tip_px=tip_px, tool_toward=toward)
+    t = detect_tip(img)
+    assert not t.valid and t.reason == "cut_by_border", t
+    near = render_scene(32, "paper", tip_px=(16.0, 300.0), tool_toward=(1.0, 0.2))
+    t = detect_tip(near)
+    assert t.valid and np.hypot(t.u_px - 16.0, t.v_px - 300.0) < 1.0, t
