@@ -2,15 +2,20 @@
 
 Every time here is the recorder's receive clock (one process, one wall clock: `log_time`), and every
 message's device stamp is its `publish_time` (the recorder writes the message's `stamp_ns` there):
-- exposure: a frame's trigger stamp on the recorder's clock, stamp + offset, where the offset is the
-  smallest (receive - stamp) of the run's poses: the device clock's origin plus the fastest delivery,
-  so exposure-based figures are low by that fastest delivery (~0.2 ms on loopback);
+- exposure: a frame's trigger on the recorder's clock is the receive of the pose of the same tick (the
+  device publishes a tick's pose just before its frames), so exposure-based figures are low by that pose's
+  delivery (~0.2 ms on loopback); a frame without its pose falls back on the run's clock origin (the
+  smallest receive - stamp of the run's poses). So when the device falls
+  behind the wall clock (a starved machine) the exposure follows it, instead of a fixed origin that
+  would count the device's growing lag as the pipeline's;
 - frame → vision result: the result's receive minus its frames' exposure;
 - frame → goal: exposure to the first controller goal received after that vision result (the first
   goal that could use it); vision → goal the part after the result;
 - pose → goal: a goal answers the pose of its stamp: receive of the goal minus receive of that pose;
-- 1 kHz deadline misses: poses whose goal came more than one tick (1 ms) after the pose's own stamp
-  (on the recorder's clock), or never.
+- 1 kHz deadline misses: poses whose goal was received after the NEXT tick's pose (the device had
+  already moved on with the old command), or never;
+- the device's pace: device seconds per wall second over the run's poses (1.0 when it kept real
+  time) and the worst gap between two poses' receipt.
 A recording made on the accelerated (lockstep) clock has no real-time meaning: it is said so.
 """
 from __future__ import annotations
@@ -58,6 +63,8 @@ class Latency:
     pose_to_goal: Stat = field(default_factory=Stat)
     deadline_misses: int = 0
     goals_missing: int = 0
+    device_pace: float | None = None       # device s per wall s over the poses (1.0: kept real time)
+    worst_pose_gap_ms: float | None = None
 
     @property
     def miss_fraction(self) -> float:
@@ -92,19 +99,31 @@ def analyse(path: str | Path) -> Latency:
     run = 0
     last = None
     pose_log: dict[int, int] = {}
+    next_pose_log: dict[int, int] = {}        # stamp -> receive of the next tick's pose (the deadline)
     answered: set[int] = set()
     frame_exp: dict[int, int] = {}
     pending: list[tuple[int, int]] = []       # (exposure, vision receive) waiting for the next goal
     f2v, f2g, v2g, p2g = [], [], [], []
     misses = 0
+    pace_dev = pace_wall = 0
+    gap_max = 0
+    prev: tuple[int, int] | None = None       # (stamp, receive) of the last pose
     for log, kind, stamp in recs:
         if kind == "device/asap/pose":
             if last is not None and stamp < last:
                 run += 1
                 pose_log.clear()
+                next_pose_log.clear()
                 frame_exp.clear()
                 pending.clear()
+                prev = None
+            if prev is not None:
+                next_pose_log[prev[0]] = log
+                pace_dev += stamp - prev[0]
+                pace_wall += log - prev[1]
+                gap_max = max(gap_max, log - prev[1])
             last = stamp
+            prev = (stamp, log)
             pose_log[stamp] = log
             out.poses += 1
             continue
@@ -112,7 +131,8 @@ def analyse(path: str | Path) -> Latency:
             continue
         off = offsets[min(run, len(offsets) - 1)]
         if kind == "device/camera/left":
-            frame_exp[stamp] = stamp + off
+            plog = pose_log.get(stamp)
+            frame_exp[stamp] = plog if plog is not None else stamp + off
             out.frames += 1
         elif kind == "vision/result":
             exp = frame_exp.get(stamp)
@@ -128,8 +148,12 @@ def analyse(path: str | Path) -> Latency:
             if plog is not None and stamp not in answered:
                 answered.add(stamp)
                 p2g.append(log - plog)
-                if log > stamp + off + TICK_NS:
+                deadline = next_pose_log.get(stamp)
+                if deadline is not None and log > deadline:
                     misses += 1
+    if pace_wall > 0:
+        out.device_pace = pace_dev / pace_wall
+        out.worst_pose_gap_ms = gap_max / 1e6
     out.goals_missing = max(0, out.poses - len(p2g))
     out.deadline_misses = misses + out.goals_missing
     out.frame_to_vision, out.frame_to_goal = Stat.of(f2v), Stat.of(f2g)
@@ -149,6 +173,9 @@ def format_report(r: Latency) -> str:
     lines.append(f"{'':<24}{'n':>8}{'p50 ms':>10}{'p99 ms':>10}{'max ms':>10}")
     lines += [row("frame -> vision result", r.frame_to_vision), row("frame -> controller goal", r.frame_to_goal),
               row("vision result -> goal", r.vision_to_goal), row("pose -> goal", r.pose_to_goal)]
+    if r.device_pace is not None:
+        lines.append(f"device pace: {r.device_pace:.3f} device s per wall s (1.000 = real time); worst gap "
+                     f"between two poses {r.worst_pose_gap_ms:.1f} ms")
     lines.append(f"1 kHz deadline misses: {r.deadline_misses} of {r.poses} poses ({100 * r.miss_fraction:.2f} %; "
                  f"{r.goals_missing} never answered)")
     return "\n".join(lines)
