@@ -23,7 +23,6 @@ from services.vision.pipeline import (POSE_MEAN_HALF_NS, FramePairs, FramePipeli
                                       mean_pose)
 
 log = logging.getLogger("micron.vision")
-FRAME_PERIOD_NS = 34_000_000   # a little over 1/30 s: the last trigger before a stamp is at most this old
 DRAIN_TIMEOUT_S = 5.0
 
 
@@ -122,13 +121,18 @@ class VisionNode:
 
     # ------------------------------------------------------------ requests
     def drain_until(self, end_ns: int) -> None:
-        """Process frames already sent up to `end_ns`, and the poses that close their pose means, before
-        answering about that window: otherwise what the answer is built from depends on how far the
-        machine's load let the inbox run (a frame with its instantaneous pose instead of its mean)."""
+        """Process frames up to `end_ns`, and the poses that close their pose means, before answering about
+        that window: otherwise what the answer is built from depends on how far the machine's load let the
+        inbox run (a frame with its instantaneous pose instead of its mean, or a frame missing).
+
+        The window is closed by the first processed frame stamped at or after `end_ns`: the device goes on
+        triggering after a program ends, and a trigger can fall on `end_ns` itself (the calibration scan's
+        last one does), so "a frame within one period of the end" answered before that last frame
+        whenever load delayed it: 74 samples in one run of a seed, 75 in another."""
         deadline = time.monotonic() + self.drain_timeout_s
 
         def pending() -> bool:
-            return (self.history.last_stamp_ns < end_ns - FRAME_PERIOD_NS
+            return (self.history.last_stamp_ns < end_ns
                     or bool(self.awaiting_mean and self.awaiting_mean[0] <= end_ns))
 
         while pending() and time.monotonic() < deadline:

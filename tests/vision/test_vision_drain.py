@@ -57,3 +57,23 @@ def test_drain_waits_for_the_poses_that_close_the_last_frames_mean():
     vision.drain_until(end)
     assert not vision.awaiting_mean             # the poses after the frame were taken in
     assert len(node.events) < len(later)        # and the drain stopped once they were enough
+
+
+def frame(stamp_ns: int, camera: str) -> m.CameraFrame:
+    return m.CameraFrame(stamp_ns=stamp_ns, seq=stamp_ns // (33 * MS), camera=camera, width_px=8, height_px=6,
+                         encoding="bgr8", data=bytes(8 * 6 * 3))
+
+
+def test_drain_waits_for_a_frame_triggered_at_the_windows_end():
+    """The calibration scan's last trigger falls on its end stamp: the answer must wait for that frame
+    even when the one before it (a period earlier) is already processed (the race seen as 74 samples
+    in one run of a seed and 75 in another)."""
+    node = FakeNode()
+    vision = VisionNode(node, None)
+    end = 2_500 * MS
+    vision.on_pose(pose(end - 33 * MS))
+    vision.history.last_stamp_ns = end - 33 * MS
+    node.events.extend([("device/asap/pose", pose(end)), ("device/camera/left", frame(end, "left")),
+                        ("device/camera/right", frame(end, "right"))])
+    vision.drain_until(end)
+    assert vision.history.last_stamp_ns == end
