@@ -33,8 +33,14 @@ def test_set_algorithm_swaps_the_servo_law_and_the_estimate_and_back():
     assert Controller(algorithms={"paper": {"kp": 0.07}}).algorithms["paper"]["kp"] == 0.07
 
 
-def _treating(algorithm: str):
-    c = Controller()
+def _project_config() -> tuple[dict, dict]:
+    from services.controller.node import load_config
+    cfg = load_config()
+    return cfg.get("controller", {}), cfg.get("algorithms", {})
+
+
+def _treating(algorithm: str, config=({}, {})):
+    c = Controller(*config)
     c.set_algorithm(algorithm)
     plane = Plane.make((0, 0, 1), (0, 0, 0))
     c.set_plane(plane.normal, plane.point_mm)
@@ -44,8 +50,12 @@ def _treating(algorithm: str):
     return c, plane, targets
 
 
-def test_paper_goal_is_eq13_from_the_measured_tip_and_eq15_at_kz_1():
-    c, plane, targets = _treating("paper")
+@pytest.mark.parametrize("project", [False, True], ids=["defaults", "controller.yaml"])
+def test_paper_goal_is_eq13_from_the_measured_tip_and_eq15_at_kz_1(project):
+    """Whatever law micron's configuration runs (configs/controller.yaml's included), a paper treat
+    program's goal is eq. 13 from the measured tip plus eq. 15 at kz 1 along eq. 12's n_tool."""
+    config = _project_config() if project else ({}, {})
+    c, plane, targets = _treating("paper", config)
     # the tip 0.4 mm too high and 0.1 mm aside of eq. 12's goal; vision sees the beam 80 um off the target
     tip = targets[0] + 3.0 * unit(RCM - targets[0]) + np.array([0.1, 0.0, 0.4])
     p, R = pose_from_goal(tip, RCM, c.offset_mm)
@@ -54,13 +64,13 @@ def test_paper_goal_is_eq13_from_the_measured_tip_and_eq15_at_kz_1():
     c.on_vision(0, True, beam, None, None)
     out = c.on_pose(1 * MS, p, R)
     assert out.goal.mode == "servo"
-    kp = ALGORITHMS["paper"]["kp"]
+    kp = c.algorithms["paper"]["kp"]
     tip_now = tip_from_pose(p, R, c.offset_mm)
     d_tip = intersect_probe_with_plane(p, tip_now, plane.normal, plane.point_mm)[1]
     expected = tip_now + kp * (targets[0] - beam) + (3.0 - d_tip) * unit(RCM - targets[0])
     np.testing.assert_allclose(out.goal.tip_mm, expected, atol=1e-9)
     # the same inputs under micron's law: from the last goal, kz 0.3 along the goal's own axis
-    m_, _, _ = _treating("micron")
+    m_, _, _ = _treating("micron", config)
     m_.on_pose(0, p, R)
     m_.on_vision(0, True, beam, None, None)
     assert np.linalg.norm(m_.on_pose(1 * MS, p, R).goal.tip_mm - expected) > 0.05
