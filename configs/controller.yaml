@@ -1,6 +1,16 @@
 # The controller's configuration: one set for every scenario (never tuned per setting).
 # Keys are services.controller.core.DEFAULT_CONFIG's; anything not given keeps its default there.
 controller:
+  # The servo law: the aim point (services/controller/servo.py AimServo). eq. 12 at the target shifted by
+  # a correction learnt from the beam error, against a model of the manipulator that follows the goal
+  # (lag plant_tau_s, its speed measured on the moves), so the goal is a step the motors can make rather
+  # than an integrator outrunning them. The incremental eq. 13+15 (pd_base goal, kp 0.2 per 1 kHz tick)
+  # was set on the ideal rig's 100 Hz linear loop; on a 6-DOF Stewart platform with speed and
+  # acceleration limits it limit-cycles (docs and notes: the servo note), on both rigs this one works.
+  pd_base: aim
+  ki_aim: 0.03               # per tick; 0.2 limit-cycles on a rate-limited platform (assumption-free: measured)
+  kz_aim: 0.02
+  plant_tau_s: 0.005         # assumption: between the ideal loop's ~2 ms and the platform's ~10 ms
   d_lim_mm: 3.0              # tip-to-surface distance along the probe (assumption; paper gives no value)
   depth_tolerance_mm: 0.3    # |d_tip - d_lim| allowed at firing (assumption)
 node:

@@ -8,7 +8,13 @@ DEFAULT_CONFIG: dict = {
     "kp": 0.2,  # eq. 13 gain per pose tick (1 kHz) on the in-plane beam error
     "kd": 0.0,  # eq. 13 gain on the per-tick change of that error
     "kz": 0.3,  # eq. 15 gain; 1.0 is the paper's, the incremental law rings above ~0.6 with a 100 Hz plant
-    "pd_base": "goal",  # "goal" (incremental, default) or "tip" (paper-literal eq. 13)
+    "pd_base": "goal",  # "goal" (incremental eq. 13+15), "tip" (paper-literal eq. 13) or "aim" (servo.AimServo:
+                        # eq. 12 at target + a learnt correction, for a rate-limited plant; configs/controller.yaml)
+    "ki_aim": 0.03,  # "aim": per-tick gain of the in-plane correction on the error the plant will not close
+    "kz_aim": 0.02,  # "aim": per-tick gain of the depth trim along the probe
+    "plant_tau_s": 0.005,  # "aim": the lag the servo's plant model follows its goal with (assumption)
+    "plant_speed0_mm_s": 10.0,  # "aim": the model's tip speed until moves measure it
+    "transit_mm": 0.1,  # "aim": a lead over this is a move (speed learnt on it, correction held)
     "d_lim_mm": 3.0,  # tip-to-surface distance held during treatment (assumption)
     "depth_tolerance_mm": 0.3,  # |d_tip - d_lim| allowed at firing (assumption)
     "threshold_um": 100.0,  # firing threshold when a Treat program gives none (paper: 20, 50, 100)

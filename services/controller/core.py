@@ -30,7 +30,7 @@ from .config import DEFAULT_CONFIG
 from .inputs import Inputs
 from .outputs import BurnRecord, ControllerState, FireRequest, GoalCommand, TickOutput
 from .programs import Hold, Trajectory, Treat, checked, interpolate
-from .servo import Plane, depth_corrected_goal, goal_from_target, pd_goal, unit
+from .servo import AimServo, Plane, depth_corrected_goal, goal_from_target, pd_goal, unit
 from .trigger import FIRING, FrameCheck, Trigger
 
 TREAT_PHASE = il.TREAT_PHASE
@@ -48,8 +48,8 @@ class Controller:
             if k not in DEFAULT_CONFIG:
                 raise ValueError(f"unknown controller config key {k!r}; known: {sorted(DEFAULT_CONFIG)}")
             cfg[k] = v
-        if cfg["pd_base"] not in ("goal", "tip"):
-            raise ValueError(f"pd_base must be 'goal' or 'tip', not {cfg['pd_base']!r}")
+        if cfg["pd_base"] not in ("aim", "goal", "tip"):
+            raise ValueError(f"pd_base must be 'aim', 'goal' or 'tip', not {cfg['pd_base']!r}")
         self.config = cfg
         self.inputs = Inputs(cfg)
         self.estimator = self.inputs.estimator
@@ -66,6 +66,8 @@ class Controller:
         self._goal_rcm: np.ndarray | None = None
         self._goal_mode: str | None = None
         self._prev_e: np.ndarray | None = None
+        self._aim = AimServo(cfg["ki_aim"], cfg["kz_aim"], cfg["plant_tau_s"],
+                                                             cfg["plant_speed0_mm_s"], cfg["transit_mm"]) if cfg["pd_base"] == "aim" else None
         # treat
         self._trigger: Trigger | None = None
         self._idx: int | None = None
@@ -155,6 +157,8 @@ class Controller:
         self._idx = None
         self._hold_until_ns = None
         self._err_um = self._meas_err_um = None
+        if self._aim is not None:
+            self._aim.reset()
         if isinstance(program, Treat):
             self._burnt = set()
             self.burns = []
@@ -363,7 +367,16 @@ class Controller:
 
     def _treat_goal(self, target, rcm, tip, est, plane: Plane, d_lim_mm: float, stamp_ns: int):
         cfg = self.config
-        if not self._beam_visible(stamp_ns) or est is None or self.inputs.d_tip is None:
+        visible = self._beam_visible(stamp_ns) and est is not None and self.inputs.d_tip is not None
+        if self._aim is not None:
+            if visible:
+                self._aim.update(stamp_ns, target, rcm, d_lim_mm, plane, tip, est, self.inputs.d_tip)
+            else:
+                self._aim.hold(stamp_ns, tip)
+            goal = tip + _clip_norm(self._aim.goal(target, rcm, d_lim_mm) - tip, cfg["max_goal_lead_mm"])
+            self._aim.commanded(goal)
+            return goal, "servo" if visible else "eq12"
+        if not visible:
             self._prev_e = None
             goal, _ = goal_from_target(target, rcm, d_lim_mm)  # eq. 12 alone
             return goal, "eq12"

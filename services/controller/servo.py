@@ -7,6 +7,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import math
+
 import numpy as np
 
 # Below this, a direction is treated as parallel to the plane (no usable intersection).
@@ -131,3 +133,103 @@ def beam_from_pose(p_mm, R, offset_mm, plane) -> np.ndarray | None:
     if s <= 0.0:
         return None
     return tip + s * d
+
+
+
+
+class AimServo:
+    """The aim-point servo (config pd_base "aim"): goal = eq. 12 for (target + c), plus a depth trim c_z.
+
+    The goal is where the controller's own model (the probe pivoting about the RCM) puts the beam on the
+    target shifted by a learnt in-plane correction c, so a new target is a step the manipulator's own
+    loop slews to at its own speed, not an integrator racing ahead of a rate-limited plant (on a 6-DOF
+    platform with motor speed and acceleration limits that race is a limit cycle: the goal leads the tip
+    by up to 0.9 mm and the beam swings 0-350 um at ~8 Hz).
+
+    c integrates the beam error predicted for when the plant has closed the goal's lead (a Smith
+    predictor): the error minus the beam's share of (goal - tip_model), where tip_model is the plant as
+    the controller models it, following the goal with a lag plant_tau_s at a speed it measures on the
+    moves (the tip's speed over 10 ms while the goal leads by more than transit_mm). What the model
+    does not foresee (hand tremor the manipulator left, a push, a leg deadband) stays in the error and
+    is integrated away; while the model still has more than transit_mm to go, c holds (its speed may
+    be off). The same along the probe for depth (c_z). c persists across targets: the next one starts
+    from what the last one learnt. All of it comes from what the controller measures (poses, the beam
+    estimate) and its own commands; nothing of the plant's parameters.
+    """
+
+    SPEED_WINDOW_NS = 10_000_000   # the tip's speed from its displacement over this long (ASAP noise)
+
+    def __init__(self, ki: float, kz: float, plant_tau_s: float, speed0_mm_s: float, transit_mm: float):
+        if not (0.0 <= ki < 1.0 and 0.0 <= kz < 1.0 and plant_tau_s > 0.0 and speed0_mm_s > 0.0
+                and transit_mm > 0.0):
+            raise ValueError("aim servo: need 0 <= ki, kz < 1 and plant_tau_s, speed0_mm_s, transit_mm > 0, got "
+                             f"{ki}, {kz}, {plant_tau_s}, {speed0_mm_s}, {transit_mm}")
+        self.ki, self.kz, self.plant_tau_s = float(ki), float(kz), float(plant_tau_s)
+        self.speed0_mm_s, self.transit_mm = float(speed0_mm_s), float(transit_mm)
+        self.reset()
+
+    def reset(self) -> None:
+        """A new program: the corrections start again; the plant's measured speed stays."""
+        self.c_mm = np.zeros(3)
+        self.c_z_mm = 0.0
+        self.tip_model_mm: np.ndarray | None = None
+        self._commanded: np.ndarray | None = None
+        self._tips: list[tuple[int, np.ndarray]] = []
+        self._last_ns: int | None = None
+        if not hasattr(self, "speed_mm_s"):
+            self.speed_mm_s = self.speed0_mm_s
+
+    def goal(self, target_mm, rcm_mm, d_lim_mm: float) -> np.ndarray:
+        """The goal for the current corrections (eq. 12 at target + c, then c_z along the probe)."""
+        g, n_tool = goal_from_target(np.asarray(target_mm, dtype=float) + self.c_mm, rcm_mm, d_lim_mm)
+        return g + self.c_z_mm * n_tool
+
+    def commanded(self, goal_mm) -> None:
+        """The goal actually sent this tick (after any clipping): the model's input from the next tick."""
+        self._commanded = np.asarray(goal_mm, dtype=float).copy()
+
+    def _advance(self, stamp_ns: int, tip: np.ndarray) -> None:
+        """Step the plant model toward the last commanded goal; learn the plant's speed on moves."""
+        stamp_ns = int(stamp_ns)
+        dt_s = 0.0 if self._last_ns is None else max(0.0, (stamp_ns - self._last_ns) * 1e-9)
+        self._last_ns = stamp_ns
+        self._tips.append((stamp_ns, tip))
+        while len(self._tips) > 2 and self._tips[1][0] <= stamp_ns - self.SPEED_WINDOW_NS:
+            self._tips.pop(0)
+        if self.tip_model_mm is None or self._commanded is None:
+            self.tip_model_mm = tip.copy()
+            return
+        t0, tip0 = self._tips[0]
+        span_s = (stamp_ns - t0) * 1e-9
+        if span_s >= 0.5 * self.SPEED_WINDOW_NS * 1e-9:
+            if float(np.linalg.norm(self._commanded - tip)) > self.transit_mm:
+                speed = float(np.linalg.norm(tip - tip0)) / span_s
+                # up quickly (a move's top speed), down slowly (the plant's speed varies with the pose)
+                w = 0.2 if speed > self.speed_mm_s else 0.02
+                self.speed_mm_s += w * (speed - self.speed_mm_s)
+        step = (self._commanded - self.tip_model_mm) * (1.0 - math.exp(-dt_s / self.plant_tau_s))
+        n = float(np.linalg.norm(step))
+        cap = self.speed_mm_s * dt_s
+        self.tip_model_mm = self.tip_model_mm + (step if n <= cap else step * (cap / n))
+
+    def update(self, stamp_ns: int, target_mm, rcm_mm, d_lim_mm: float, plane: Plane, tip_mm, beam_mm,
+               d_tip_mm: float | None) -> None:
+        """One tick with the beam visible: learn c (and c_z) from the beam error and the depth error,
+        against the goal the current corrections command for this target."""
+        tip = np.asarray(tip_mm, dtype=float)
+        self._advance(stamp_ns, tip)
+        moving = self.goal(target_mm, rcm_mm, d_lim_mm) - self.tip_model_mm
+        if float(np.linalg.norm(moving)) > self.transit_mm:
+            return
+        rcm = np.asarray(rcm_mm, dtype=float)
+        n_tool = unit(rcm - tip)
+        arm = float(np.linalg.norm(rcm - tip))
+        gain = (arm + float(d_lim_mm)) / arm if arm > 1e-6 else 1.0    # tip motion -> beam motion, pivoting
+        e = plane.in_plane(np.asarray(target_mm, dtype=float) - np.asarray(beam_mm, dtype=float))
+        self.c_mm = plane.in_plane(self.c_mm + self.ki * (e - gain * plane.in_plane(moving)))
+        if d_tip_mm is not None:
+            self.c_z_mm += self.kz * (float(d_lim_mm) - float(d_tip_mm) - float(moving @ n_tool))
+
+    def hold(self, stamp_ns: int, tip_mm) -> None:
+        """A tick without the beam: c stays; the model and the speed keep following the plant."""
+        self._advance(stamp_ns, np.asarray(tip_mm, dtype=float))

@@ -7,6 +7,8 @@ ASAP measures the pose at 1 kHz with a little noise. Vision sees the true beam p
 delivers one frame late; frames taken while the laser fires and just after are saturated (beam invalid).
 A fire request burns where the true beam is and the laser event comes back after the pulse. Optional
 residual hand tremor (8-12 Hz), a constant push and an axial travel limit disturb the platform.
+A rate-limited plant stands in for a motor-driven platform (a Gough-Stewart one): the tip's velocity is
+the first-order loop's, capped in speed and acceleration, and ASAP reports the pose a few ticks late.
 """
 from __future__ import annotations
 
@@ -86,6 +88,11 @@ class ToyConfig:
     push_mm: tuple = (0.0, 0.0, 0.0)  # a constant push on the platform
     tip_z_min_mm: float | None = None  # axial travel limit: the achieved tip cannot go lower
     start_error_mm: tuple = (0.3, -0.2, 0.5)
+    # a motor-driven platform: the tip's speed (mm/s) and acceleration (mm/s^2) are capped (None: not),
+    # and the pose ASAP reports is this many ticks old
+    max_speed_mm_s: float | None = None
+    max_accel_mm_s2: float | None = None
+    pose_latency_ticks: int = 0
 
 
 class ToyLoop:
@@ -99,6 +106,9 @@ class ToyLoop:
         self.goal_tip, self.goal_rcm = self.tip_a.copy(), self.rcm_a.copy()
         self.offset_cmd = ctrl.offset_mm
         self.alpha = 1.0 - np.exp(-2 * np.pi * cfg.bandwidth_hz * cfg.dt_ns * 1e-9)
+        self.tip_v = np.zeros(3)          # the rate-limited plant's tip velocity (mm/s)
+        self.poses: list = []             # true poses, oldest first, for the pose latency
+        self.max_lead_mm = 0.0            # the largest goal-to-tip distance seen (a servo outrunning its plant)
         self.t_ns = 0
         self.next_frame_ns = 0.0
         self.vision_queue: list = []  # (due_ns or None = with the next frame, frame_stamp, valid, beam, tip)
@@ -163,8 +173,10 @@ class ToyLoop:
                 tip = p + R @ self.true_offset + self.rng.normal(0, 0.02, 3)
                 due = None if cfg.vision_latency_ns is None else t + cfg.vision_latency_ns
                 self.vision_queue.append((due, t, meas is not None, meas, tip))
-        p_m = p + self.rng.normal(0, cfg.asap_noise_mm, 3)
-        R_m = small_rotation(self.rng.normal(0, cfg.asap_rot_noise_rad, 3)) @ R
+        self.poses.append((p, R))
+        p_seen, R_seen = self.poses.pop(0) if len(self.poses) > cfg.pose_latency_ticks else self.poses[0]
+        p_m = p_seen + self.rng.normal(0, cfg.asap_noise_mm, 3)
+        R_m = small_rotation(self.rng.normal(0, cfg.asap_rot_noise_rad, 3)) @ R_seen
         out = ctrl.on_pose(t, p_m, R_m, p_m + np.array([0.0, 0.0, 60.0]), R0)
         if out.goal is not None:
             self.goal_tip, self.goal_rcm, self.offset_cmd = out.goal.tip_mm, out.goal.rcm_mm, out.goal.offset_mm
@@ -173,8 +185,20 @@ class ToyLoop:
             self.burns.append((t, out.fire.target_id, self.true_beam(p, R), self.eye_T(t)))
             self.invalid_until_ns = t + cfg.invalid_frames_after_fire * cfg.frame_period_ns
             self.laser_queue.append((t + cfg.laser_pulse_ns, out.fire.target_id, self.fires))
-        # plant: first-order lag towards the goal, then the axial travel limit
-        self.tip_a = self.tip_a + self.alpha * (self.goal_tip - self.tip_a)
+        # plant: first-order lag towards the goal (rate-limited when so configured), then the axial travel limit
+        self.max_lead_mm = max(self.max_lead_mm, float(np.linalg.norm(self.goal_tip - self.tip_a)))
+        if cfg.max_speed_mm_s is None and cfg.max_accel_mm_s2 is None:
+            self.tip_a = self.tip_a + self.alpha * (self.goal_tip - self.tip_a)
+        else:
+            dt = cfg.dt_ns * 1e-9
+            v = self.alpha * (self.goal_tip - self.tip_a) / dt
+            if cfg.max_speed_mm_s is not None:
+                v = v * min(1.0, cfg.max_speed_mm_s / max(float(np.linalg.norm(v)), 1e-12))
+            if cfg.max_accel_mm_s2 is not None:
+                dv = v - self.tip_v
+                v = self.tip_v + dv * min(1.0, cfg.max_accel_mm_s2 * dt / max(float(np.linalg.norm(dv)), 1e-12))
+            self.tip_v = v
+            self.tip_a = self.tip_a + v * dt
         self.rcm_a = self.rcm_a + self.alpha * (self.goal_rcm - self.rcm_a)
         if cfg.tip_z_min_mm is not None and self.tip_a[2] < cfg.tip_z_min_mm:
             axis = unit(self.rcm_a - self.tip_a)
