@@ -4,8 +4,8 @@ Each camera is one H.264 stream (libx264 through PyAV). A frame's CameraFrame ke
 camera; its `encoding` becomes `h264` and its `data` one access unit in Annex B (start codes), exactly
 what Foxglove's CompressedVideo takes: no B-frames and no lookahead (x264's zerolatency tune), so each
 frame in gives its access unit out at once and the recorder keeps the order it received; an IDR frame
-(with its SPS and PPS) opens every stream and comes back every `gop` frames (every frame, with the
-recorder's settings), so a viewer or a replay can start there. Lossy: the settings were chosen on
+(with its SPS and PPS) opens every stream and comes back every `gop` frames (30 with the recorder's
+settings: once a second), so a viewer or a replay can start there. Lossy: the settings were chosen on
 rendered and recorded frames for the size and for the beam and tip detections against raw frames
 (docs/performance.md).
 
@@ -41,27 +41,35 @@ class VideoSettings:
     """libx264's settings, chosen on a session's recorded frames (docs/performance.md;
     `python -m orchestrator.bench.video_bench`). The beam is found by its redness, R - (G + B) / 2,
     which is chroma alone, and the tip by its luma edges; the bytes go to the sensor's luminance noise.
-    So: chroma quantised as finely as H.264 allows beside the luma (offset -12), no adaptive
-    quantisation (it takes bits from the flat surface the beam lies on), a wide luma dead zone, the
-    luma noise filtered before coding by an edge-keeping (bilateral) filter that leaves the tool's
-    edges where they are, and intra frames only."""
+    So: chroma quantised finer than H.264's offset allows (offset -12, the limit, and flat chroma
+    matrices at half x264's step), no adaptive quantisation (it takes bits from the flat surface the
+    beam lies on), a wide luma dead zone, the luma noise filtered before coding by an edge-keeping
+    (bilateral) filter that leaves the tool's edges where they are, and an IDR a second with P-frames
+    between (P-frames alone moved the beam with the flat matrices; with the finer ones they do not)."""
     preset: str = "veryfast"
-    crf: int = 11
-    gop: int = 1                     # frames between IDRs. Every frame one: a P-frame moved the beam by
-                                     # up to 0.13 px at any crf (0.07 intra), and was no smaller (the noise)
+    crf: float = 13.0                # x264 takes a fractional one: its quantiser steps 12 % a unit
+    gop: int = 30                    # frames between IDRs (one a second). P-frames moved the beam by up to
+                                     # 0.17 px with x264's flat chroma matrix (its inter chroma dead zone is
+                                     # fixed); with chroma_cqm 8 they move it no more than intra frames do
     pix_fmt: str = "yuv420p"         # what browsers' H.264 decoders (Foxglove's) all take
     chroma_qp_offset: int = -12      # H.264's limit
     aq_mode: int = 0
     luma_deadzone: int = 32          # x264's maximum, inter and intra (applies with trellis off, as in veryfast)
     luma_sigma_px: float = 1.5       # the luma pre-filter's spatial sigma (0: no filter)
     luma_sigma_dn: float = 8.0       # ... and its range sigma: 4x the sensor's noise, far below an edge's step
+    chroma_sigma_dn: float = 0.0     # a bilateral pre-filter of the chroma planes too (0: none): the range sigma
+    chroma_cqm: int = 8              # the chroma quantisation matrices' one flat entry (16: x264's flat
+                                     # default, no custom matrix); 8 halves the chroma step, as QP - 6
     threads: int = 1                 # one per camera: two cameras, two cores, no frame-thread delay
     x264_params: str = ""            # more of libx264's own options, "key=value:key=value"
 
     def options(self) -> dict[str, str]:
         params = f"chroma-qp-offset={self.chroma_qp_offset}:aq-mode={self.aq_mode}:" \
                  f"deadzone-inter={self.luma_deadzone}:deadzone-intra={self.luma_deadzone}"
-        return {"preset": self.preset, "crf": str(self.crf), "tune": "zerolatency", "bf": "0",
+        if self.chroma_cqm != 16:   # High profile's scaling matrices, intra and inter chroma (4x4: all 4:2:0 uses)
+            flat = ",".join([str(self.chroma_cqm)] * 16)
+            params += f":cqm4ic={flat}:cqm4pc={flat}"
+        return {"preset": self.preset, "crf": f"{self.crf:g}", "tune": "zerolatency", "bf": "0",
                 "g": str(self.gop), "keyint_min": str(self.gop), "sc_threshold": "0",
                 "x264-params": params + (":" + self.x264_params if self.x264_params else "")}
 
@@ -104,6 +112,14 @@ class StreamEncoder:
         c.options = settings.options()
         self.frames = 0
 
+    def _chroma(self, planes: np.ndarray, h: int, w: int) -> list[np.ndarray]:
+        """The U and V planes, as writable views of `planes` (yuv420p: I420's rows after the luma)."""
+        if planes.ndim == 3:
+            return [planes[1], planes[2]]
+        q = (h // 2) * (w // 2)
+        flat = planes[h:].reshape(-1)
+        return [flat[:q].reshape(h // 2, w // 2), flat[q:2 * q].reshape(h // 2, w // 2)]
+
     def encode(self, img: np.ndarray) -> bytes:
         av = _av()
         h, w = img.shape[:2]
@@ -117,6 +133,10 @@ class StreamEncoder:
         if self.settings.luma_sigma_px > 0:      # the Y plane: I420's first rows, or yuv444p's first plane
             y = planes[0] if planes.ndim == 3 else planes[:h]
             y[:] = cv2.bilateralFilter(y, 5, self.settings.luma_sigma_dn, self.settings.luma_sigma_px)
+        if self.settings.chroma_sigma_dn > 0:
+            for c in self._chroma(planes, h, w):
+                c[:] = cv2.bilateralFilter(np.ascontiguousarray(c), 5, self.settings.chroma_sigma_dn,
+                                           self.settings.luma_sigma_px or 1.5)
         frame = av.VideoFrame.from_ndarray(planes, format=self.settings.pix_fmt)
         frame.pts = self.frames
         packets = self.ctx.encode(frame)

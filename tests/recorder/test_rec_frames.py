@@ -172,8 +172,9 @@ def test_foxglove_export_writes_recorded_video_as_compressed_video(tmp_path):
     videos = [msg for name, msg in got if name == "foxglove.CompressedVideo"]
     assert len(videos) == 6 and {v.format for v in videos} == {"h264"}
     assert [v.frame_id for v in videos] == ["camera_left", "camera_right"] * 3
-    # the recorder's settings make every frame an IDR with its SPS: a viewer seeks anywhere
-    assert all(vid.is_keyframe(v.data) and 7 in vid.nal_types(v.data) for v in videos)
+    # an IDR with its SPS opens each stream; the others (P-frames, within the recorder's GOP) need them
+    assert all(vid.is_keyframe(v.data) and 7 in vid.nal_types(v.data) for v in videos[:2])
+    assert not any(vid.is_keyframe(v.data) for v in videos[2:])
     assert not any(name == "foxglove.CompressedImage" for name, _ in got)
     # the exported access units decode, in order, to the recorded frames
     dec = vid.StreamDecoder()
@@ -193,3 +194,56 @@ def test_video_without_pyav_is_refused_at_start(monkeypatch):
                         lambda name, *a: (_ for _ in ()).throw(ImportError("no av")) if name == "av" else real(name, *a))
     with pytest.raises(ValueError, match="PyAV"):
         video.FrameVideo()
+
+
+def _noisy(seed, h=96, w=128):
+    """A frame like a rendered one: a smooth scene, a red spot, and the sensor's 2 DN luminance noise."""
+    rng = np.random.default_rng(seed)
+    yy, xx = np.mgrid[0:h, 0:w]
+    scene = np.stack([150 + 20 * np.sin(xx / 9.0), 160 + 15 * np.cos(yy / 7.0), np.full((h, w), 190.0)], -1)
+    spot = 60 * np.exp(-((xx - 60.3) ** 2 + (yy - 45.7) ** 2) / (2 * 5.0 ** 2))
+    scene[..., 2] += spot
+    return np.clip(scene + rng.normal(0, 2, (h, w))[..., None], 0, 255).astype(np.uint8)
+
+
+def _code(settings, imgs):
+    from services.recorder import video as vid
+    enc, dec = vid.StreamEncoder(imgs[0].shape[1], imgs[0].shape[0], settings), vid.StreamDecoder()
+    units = [enc.encode(img) for img in imgs]
+    return units, [dec.decode(u) for u in units]
+
+
+def test_video_crf_may_be_fractional():
+    """x264 takes crf 12.5 as it is (an int would refuse it or round it to a neighbour)."""
+    import dataclasses
+    from services.recorder import video as vid
+    imgs = [_noisy(i) for i in range(3)]
+    size = {crf: sum(map(len, _code(dataclasses.replace(vid.DEFAULT, crf=crf, gop=1), imgs)[0]))
+            for crf in (12.0, 12.5, 13.0)}
+    assert vid.DEFAULT.options()["crf"] == f"{vid.DEFAULT.crf:g}"
+    assert size[12.0] > size[12.5] > size[13.0]
+
+
+def test_video_chroma_matrix_codes_the_chroma_finer():
+    """chroma_cqm 8 (the recorder's) halves the chroma step: the chroma planes (the beam's redness
+    R - (G + B) / 2 is chroma alone) come back several times closer to what was coded than with x264's
+    flat matrix (16), in IDR and P-frames alike."""
+    import dataclasses
+
+    import av
+    from services.recorder import video as vid
+    imgs = [_noisy(i) for i in range(4)]
+    h = imgs[0].shape[0]
+    err = {}
+    for cqm in (16, 8):
+        settings = dataclasses.replace(vid.DEFAULT, chroma_cqm=cqm, gop=2)
+        enc, ctx = vid.StreamEncoder(imgs[0].shape[1], h, settings), av.CodecContext.create("h264", "r")
+        units, err[cqm] = [], []
+        for img in imgs:
+            coded = av.VideoFrame.from_ndarray(img, format="bgr24").reformat(format="yuv420p").to_ndarray()
+            units.append(enc.encode(img))
+            back = ctx.decode(av.Packet(units[-1]))[0].to_ndarray()
+            err[cqm].append(np.abs(back[h:].astype(int) - coded[h:]).mean())   # I420's U and V rows
+        assert [vid.is_keyframe(u) for u in units] == [True, False, True, False]
+    assert vid.DEFAULT.chroma_cqm == 8 and "cqm4pc=8," in vid.DEFAULT.options()["x264-params"]
+    assert all(3 * fine < coarse for fine, coarse in zip(err[8], err[16]))
