@@ -7,7 +7,7 @@ from __future__ import annotations
 
 FIDELITIES = ("realistic", "ideal")
 EFFECTS = ("bent_fibre", "asap_field_error", "asap_coloured_noise", "asap_latency", "stewart", "distortion",
-           "defocus", "motion_blur", "frame_timing", "cockle", "laser", "looks")
+           "defocus", "motion_blur", "frame_timing", "cockle", "laser", "looks", "burn_smear")
 
 
 def parse_fidelity(spec: str) -> tuple[str, tuple[str, ...]]:

@@ -313,6 +313,11 @@ class LooksParams:
 
 
 @dataclass(frozen=True)
+class BurnSmearParams:
+    enabled: bool      # no parameter of its own: the smear is the beam's path during base.yaml's pulse
+
+
+@dataclass(frozen=True)
 class RealismParams:
     bent_fibre: BentFibreParams
     asap_field_error: AsapFieldErrorParams
@@ -326,6 +331,7 @@ class RealismParams:
     cockle: CockleParams
     laser: LaserRealismParams
     looks: LooksParams
+    burn_smear: BurnSmearParams
 
 
 if tuple(f.name for f in dataclasses.fields(RealismParams)) != EFFECTS:

@@ -136,6 +136,8 @@ class World:
                                            self.tool.nominal_offset_mm)
         self.asap = Asap(p.asap, seed, rz, self.dt_s)
         self.laser = Laser(p.laser, p.time.exposure_s, rz.laser, self.dt_s, seed)
+        self._smear_on = rz.burn_smear.enabled
+        self._smear: dict | None = None    # the pulse in progress: its burn, spot shape and the beam's path
         ft = rz.frame_timing
         self._lag_ticks = int(round(ft.content_lag_ms * 1e-3 / self.dt_s)) if ft.enabled else 0
         self._drop_p = ft.drop_probability if ft.enabled else 0.0
@@ -280,6 +282,8 @@ class World:
         self._update_pose(R_h, p_h)
 
         events: tuple[LaserEvent, ...] = ()
+        if self._smear is not None:
+            self._smear_step(stamp, t)
         if self.laser.due():
             events = (self._fire(stamp, t),)
         if op is not None and op.due(t):
@@ -324,9 +328,36 @@ class World:
             diameter_mm, stretch, angle_rad = las.next_spot_shape()
             self.texture.draw_burn(burn.center_uv_mm, diameter_mm, self.params.render.burn_edge_um * 1e-3,
                                    self._burn_bgr, stretch, angle_rad)
+            if self._smear_on:
+                self._smear = {"index": len(las.burns) - 1, "shape": (diameter_mm, stretch, angle_rad),
+                               "path": [X_e.copy()], "end_ns": stamp + las.pulse_ns}
         if self.operator is not None:
             self.operator.on_burn(t)
         return LaserEvent(stamp, bid, las.pulse_ns)
+
+    def _smear_step(self, stamp: int, t: float) -> None:
+        """The pulse goes on where the beam is now (realism `burn_smear`); at its end the burn is the
+        union of the spots along the path (drawn every fifth of a diameter) and its centre the path's mean."""
+        sm, las = self._smear, self.laser
+        if stamp < sm["end_ns"]:
+            hit = self.eye.intersect(self._tip + self._R_p @ las.treatment_offset_p_mm, self._dir, t)
+            if hit is not None:
+                sm["path"].append(hit[1].copy())
+            return
+        self._smear = None
+        path = np.asarray(sm["path"], float)
+        diameter_mm, stretch, angle_rad = sm["shape"]
+        last = path[0]
+        for k in range(1, len(path)):
+            if np.linalg.norm(path[k, :2] - last[:2]) >= 0.2 * diameter_mm or (k == len(path) - 1 and k > 0
+                                                                                and np.any(path[k] != last)):
+                self.texture.draw_burn(path[k, :2], diameter_mm, self.params.render.burn_edge_um * 1e-3,
+                                       self._burn_bgr, stretch, angle_rad)
+                last = path[k]
+        old = las.burns[sm["index"]]
+        centre_e = path.mean(axis=0)
+        las.burns[sm["index"]] = Burn(old.burn_id, old.stamp_ns, self.eye.pose(t).to_world(centre_e), centre_e,
+                                      centre_e[:2].copy(), self.eye.normal_eye(centre_e))
 
     # ---------------------------------------------------------------------------------- images
 

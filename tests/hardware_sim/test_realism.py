@@ -148,3 +148,36 @@ def test_laser_trigger_latency_offset_and_spot_sizes():
     d = np.array([s[0] for s in shapes])
     assert 0.05 < d.std() / d.mean() < 0.15 and all(1.0 <= s[1] <= 1.1 for s in shapes)
     assert bid == b.burn_id
+
+
+def _fire_while_moving(fidelity: str):
+    """A clamped world told to move its tip 0.4 mm sideways, fired as it starts: the burn, and the beam's
+    hits over the pulse."""
+    w = World.from_scenario("clamped", seed=5, fidelity=fidelity)
+    w.set_enabled(True)
+    for _ in range(50):
+        w.step()
+    t = w.truth()
+    w.set_goal(t.tip_mm + np.array([0.4, 0.0, 0.0]), t.rcm_mm)
+    w.set_laser_armed(True)
+    w.request_fire()
+    hits, start = [], None
+    for _ in range(60):
+        out = w.step()
+        if out.laser_events:
+            start = out.stamp_ns
+        if start is not None and out.stamp_ns < start + w.laser.pulse_ns:
+            hits.append(w.truth().beam_hit_mm)
+    return w.truth().burns[0], np.asarray(hits)
+
+
+def test_burn_smear_centres_the_burn_on_the_pulses_path():
+    smeared, hits = _fire_while_moving("realistic")
+    still, hits_off = _fire_while_moving("realistic-burn_smear")
+    np.testing.assert_allclose(hits, hits_off)          # the switch changes the burn, not the motion
+    path_um = np.linalg.norm(hits[-1] - hits[0]) * 1e3
+    assert path_um > 30.0                                # the beam did move during the pulse
+    offset = still.center_mm - hits[0]                   # the treatment beam beside the aiming beam at the start
+    # off: the burn is where the pulse started; on: at the path's mean (same offset beside it)
+    assert np.linalg.norm(smeared.center_mm - (hits.mean(axis=0) + offset)) * 1e3 < 0.2 * path_um
+    assert np.linalg.norm(smeared.center_mm - still.center_mm) * 1e3 > 0.3 * path_um

@@ -18,3 +18,4 @@ sim:
     cockle: {enabled: false}
     laser: {enabled: false}
     looks: {enabled: false}
+    burn_smear: {enabled: false}

@@ -81,3 +81,6 @@ sim:
       speckle_contrast: 0.25    # assumption: aiming-beam speckle on paper, 0.1-0.5
       halo_fraction: 0.15       # assumption: scattered light in a halo, 0.05-0.3 of the core's power
       halo_sigma_factor: 3.0    # assumption: the halo's width in core sigmas, 2-5
+    burn_smear:                 # the beam moves during the 20 ms pulse (paper: 3.0 W, 20 ms): the burn is
+      enabled: true             # the union of the spots along its path, its centre the path's mean;
+                                # no parameter of its own (the pulse is base.yaml's, the path the world's)
