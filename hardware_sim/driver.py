@@ -5,6 +5,7 @@ and the truth messages, and applies the device commands (goal, enable, fire, ope
 """
 from __future__ import annotations
 
+from collections import deque
 from typing import Any
 
 import numpy as np
@@ -38,6 +39,7 @@ class SimDriver(Driver):
         self.seq = 0
         self.frame_seq = -1          # the latest frame actually rendered and sent
         self.frame_stamp_ns = 0
+        self.late_frames: deque = deque()   # (hand-over stamp, frame pair, seq, trigger stamp, truth) not yet sent
         self.burn_targets: dict[int, int] = {}
         self.burns_sent = 0
         self.enabled = self.laser_armed = False
@@ -87,13 +89,19 @@ class SimDriver(Driver):
         r = Readings()
         r.laser_events.extend(getattr(self, "_refused", []))
         self._refused = []
-        frame = None
         if out.frame_due:
-            self.frame_seq, self.frame_stamp_ns = out.frame_index, out.stamp_ns
             left, right = w.render_pair()
-            frame = tuple(m.CameraFrame(stamp_ns=out.stamp_ns, seq=out.frame_index, camera=cam, width_px=IMAGE_W,
-                                        height_px=IMAGE_H, encoding="bgr8", data=img.tobytes())
-                          for cam, img in (("left", left), ("right", right)))
+            pair = tuple(m.CameraFrame(stamp_ns=out.stamp_ns, seq=out.frame_index, camera=cam, width_px=IMAGE_W,
+                                       height_px=IMAGE_H, encoding="bgr8", data=img.tobytes())
+                         for cam, img in (("left", left), ("right", right)))
+            # a late frame (realism `frame_timing`) shows its trigger's scene and keeps its stamp, but is
+            # handed over (and announced on the poses) only ticks later, as a slow camera link would
+            self.late_frames.append((out.stamp_ns + w.frame_late_ticks * w.tick_ns, pair, out.frame_index,
+                                     out.stamp_ns, self._truth_state()))
+        delivered = []
+        while self.late_frames and self.late_frames[0][0] <= out.stamp_ns:
+            _, pair, self.frame_seq, self.frame_stamp_ns, truth = self.late_frames.popleft()
+            delivered.append((pair, truth))
         a = out.asap
         r.poses.append(m.AsapPose(stamp_ns=out.stamp_ns, seq=self.seq, platform_p_mm=a.platform_p_mm,
                                   platform_q_xyzw=a.platform_q_xyzw, handle_p_mm=a.handle_p_mm,
@@ -101,9 +109,9 @@ class SimDriver(Driver):
                                   frame_stamp_ns=self.frame_stamp_ns, lockstep=False, answer=True,
                                   run_id=self.reset_id))
         self.seq += 1
-        if frame is not None:
-            r.frames.append(frame)
-            r.truth.append(("state", self._truth_state()))
+        for pair, truth in delivered:
+            r.frames.append(pair)
+            r.truth.append(("state", truth))
         for ev in out.laser_events:
             shot, target, check_um = self.burn_targets.get(ev.burn_id, (-1, -1, -1.0))
             r.laser_events.append(m.LaserEvent(stamp_ns=ev.stamp_ns, shot_id=shot, target_id=target, fired=True,

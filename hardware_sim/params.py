@@ -283,6 +283,8 @@ class FrameTimingParams:
     enabled: bool
     content_lag_ms: float
     drop_probability: float
+    late_probability: float
+    late_max_ms: float
 
 
 @dataclass(frozen=True)

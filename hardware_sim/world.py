@@ -142,6 +142,10 @@ class World:
         self._lag_ticks = int(round(ft.content_lag_ms * 1e-3 / self.dt_s)) if ft.enabled else 0
         self._drop_p = ft.drop_probability if ft.enabled else 0.0
         self._drop_g = streams.rng(seed, "frame_drop")
+        self._late_p = ft.late_probability if ft.enabled else 0.0
+        self._late_max_ticks = max(1, int(ft.late_max_ms * 1e-3 / self.dt_s))
+        self._late_g = streams.rng(seed, "frame_late")
+        self.frame_late_ticks = 0      # how many ticks after its trigger the latest frame is handed over
         self._blur_n = rz.motion_blur.samples if rz.motion_blur.enabled else 1
         self._exp_ticks = max(1, int(round(p.time.exposure_s / self.dt_s)))
         # the scene's recent past (tip, beam direction, platform pose) for lagged and blurred frames
@@ -304,6 +308,8 @@ class World:
             else:
                 self.frame_index += 1
                 self.frame_stamp_ns = stamp
+                self.frame_late_ticks = (int(self._late_g.integers(1, self._late_max_ticks + 1))
+                                         if self._late_p > 0.0 and self._late_g.random() < self._late_p else 0)
         sample = self.asap.measure(stamp, self._R_p, self._p_p, R_h, p_h)
         return StepOutput(stamp, sample, frame_due, self.frame_index, events, self.manipulator.saturated)
 

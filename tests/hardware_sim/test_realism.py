@@ -181,3 +181,25 @@ def test_burn_smear_centres_the_burn_on_the_pulses_path():
     # off: the burn is where the pulse started; on: at the path's mean (same offset beside it)
     assert np.linalg.norm(smeared.center_mm - (hits.mean(axis=0) + offset)) * 1e3 < 0.2 * path_um
     assert np.linalg.norm(smeared.center_mm - still.center_mm) * 1e3 > 0.3 * path_um
+
+
+def test_late_frames_keep_their_stamp_and_are_announced_when_handed_over():
+    from services.device.driver import Result, make_driver
+    d = make_driver("sim")
+    assert d.configure({"scenario": "clamped", "seed": 2}) is Result.OK
+    assert d.activate() is Result.OK
+    assert d.reset("clamped", 2, "realistic") is Result.OK
+    assert d.world._late_p == pytest.approx(0.02)
+    d.world._late_p = 1.0                       # every frame late, for the test
+    sent = []                                   # (trigger stamp, hand-over stamp, seq)
+    for _ in range(400):
+        r = d.read(1_000_000)
+        pose = r.poses[-1]
+        for left, right in r.frames:
+            assert left.stamp_ns == right.stamp_ns < pose.stamp_ns
+            assert (pose.frame_seq, pose.frame_stamp_ns) == (left.seq, left.stamp_ns)   # announced on hand-over
+            sent.append((left.stamp_ns, pose.stamp_ns, left.seq))
+    late_ms = np.array([(h - t) / 1e6 for t, h, _ in sent])
+    assert len(sent) >= 10 and late_ms.min() >= 1 and late_ms.max() <= 30 and late_ms.std() > 3
+    assert [s for *_, s in sent] == sorted(s for *_, s in sent)                      # in order
+    d.finalize()

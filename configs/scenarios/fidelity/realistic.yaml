@@ -60,6 +60,9 @@ sim:
       content_lag_ms: 8.0       # assumption: a frame shows the scene this long before its stamp
                                 # (mid-exposure to the stamped trigger, 0-15 ms)
       drop_probability: 0.01    # assumption: a trigger the cameras miss, 0.1-2 %
+      late_probability: 0.02    # assumption: a frame handed over late (USB / driver hiccup), 0.5-5 %
+      late_max_ms: 30.0         # assumption: by 1 ms to this (uniform), 10-30; under the 33 ms frame period,
+                                # so frames still arrive in order
     cockle:                     # the paper slide is not flat (issue: "tens of um off a plane")
       enabled: true
       amplitude_um: 25.0        # assumption: 10-50 um
