@@ -6,7 +6,8 @@ follows the vessels, and the controller core (services.controller.core) turns po
 goals and fire decisions, with configs/controller.yaml's settings and its modelled vision latency,
 as `micron session` runs them. Needs images=True and ticks_per_step=1 (the controller's 1 kHz).
 
-    python examples/photocoag_controller.py --scenario handheld --seeds 1-10 [--fidelity F] [--off-plan-um U] [--json OUT]
+    python examples/photocoag_controller.py --scenario handheld --seeds 1-10 [--fidelity F] [--off-plan-um U]
+                                            [--config configs/controller.yaml] [--time-limit-s S] [--json OUT]
 
 prints one row per seed (burnt, mean/std/max error against the truth, treatment time, CPU time).
 """
@@ -135,6 +136,7 @@ def run_episode(env, policy, seed: int) -> dict:
     return {"seed": seed, "burnt": int(len(errs)), "planned": int(len(info["burn_errors_um"])),
             "mean_um": float(errs.mean()) if len(errs) else None, "std_um": float(errs.std()) if len(errs) else None,
             "max_um": float(errs.max()) if len(errs) else None, "first_um": float(errs[0]) if len(errs) else None,
+            "within_pct": float(100.0 * np.mean(errs <= policy.threshold_um)) if len(errs) else None,
             "treat_time_s": info["treat_time_s"],
             "episode_s": info["time_s"], "return": ret, "steps": steps, "end": info["end"],
             "refusals": info["refusals"], "cpu_s": time.process_time() - cpu0, "wall_s": time.perf_counter() - wall0}
@@ -144,9 +146,15 @@ def summarise(rows: list[dict]) -> str:
     means = np.array([r["mean_um"] for r in rows if r["mean_um"] is not None])
     if not len(means):
         return "no burns"
+    worst = np.array([r["max_um"] for r in rows if r["max_um"] is not None])
+    within = np.array([r["within_pct"] for r in rows if r["within_pct"] is not None])
+    n_in = sum(round(r["within_pct"] * r["burnt"] / 100.0) for r in rows if r["within_pct"] is not None)
+    times = np.array([r["treat_time_s"] for r in rows])
     return (f"{len(rows)} seeds: burnt {sum(r['burnt'] for r in rows)}/{sum(r['planned'] for r in rows)}  "
             f"mean of means {means.mean():.2f} um (spread {means.std():.2f}, worst {means.max():.2f})  "
-            f"treat time {np.mean([r['treat_time_s'] for r in rows]):.2f} s")
+            f"max burn {worst.max():.1f} um  within the threshold {n_in}/{sum(r['burnt'] for r in rows)} burns "
+            f"(per seed {within.min():.0f}-{within.max():.0f} %)  "
+            f"treat time {times.mean():.2f} s (spread {times.std():.2f}, worst {times.max():.2f})")
 
 
 def main(argv=None) -> int:
@@ -160,20 +168,23 @@ def main(argv=None) -> int:
                    help="the pipeline, as `micron session --algorithm` (docs/paper-baseline.md)")
     p.add_argument("--off-plan-um", type=float, default=None,
                    help="end the episode at a burn this far off (default the env's 250; 1e9: burn the whole plan)")
+    p.add_argument("--config", type=Path, default=CONTROLLER_YAML, help="the controller's YAML (configs/controller.yaml)")
+    p.add_argument("--time-limit-s", type=float, default=None, help="device seconds an episode may last (env: 60)")
     p.add_argument("--json", type=Path)
     a = p.parse_args(argv)
     from hardware_sim.envs.rig import session_config
     calibration = a.calibration if a.algorithm == "micron" else {**session_config(a.calibration), "algorithm": a.algorithm}
     env = gym.make("micron/Photocoag-v0", scenario=a.scenario, fidelity=a.fidelity, images=True,
-                   calibration=calibration, **({} if a.off_plan_um is None else {"off_plan_um": a.off_plan_um}))
-    policy = ControllerPolicy(env.unwrapped.max_increment_mm, a.threshold_um, algorithm=a.algorithm)
+                   calibration=calibration, **({} if a.off_plan_um is None else {"off_plan_um": a.off_plan_um}),
+                   **({} if a.time_limit_s is None else {"time_limit_s": a.time_limit_s}))
+    policy = ControllerPolicy(env.unwrapped.max_increment_mm, a.threshold_um, config_path=a.config, algorithm=a.algorithm)
     rows = []
     for s in seeds_arg(a.seeds):
         r = run_episode(env, policy, s)
         rows.append(r)
         print(f"{a.scenario} {a.fidelity or 'default'} {a.algorithm} {a.threshold_um:.0f} um seed {s:3d}  burnt {r['burnt']}/{r['planned']}  "
               f"mean {r['mean_um'] or float('nan'):6.2f} std {r['std_um'] or float('nan'):5.2f} "
-              f"max {r['max_um'] or float('nan'):6.2f} um  treat {r['treat_time_s']:.2f} s  end {r['end']}  "
+              f"max {r['max_um'] or float('nan'):6.2f} um  within {r['within_pct'] if r['within_pct'] is not None else float('nan'):5.1f} %  treat {r['treat_time_s']:.2f} s  end {r['end']}  "
               f"cpu {r['cpu_s']:.1f} s (calibration included when first seen)", flush=True)
     print(summarise(rows))
     if a.json:
