@@ -18,13 +18,13 @@ world_mod = pytest.importorskip("hardware_sim.world")
 VISION_LATENCY_NS = 20_000_000  # as configs/controller.yaml models it: under one frame (assumption)
 
 
-def run_world(scenario, threshold_um, seed=1, max_s=30.0, record_beam=False):
-    w = world_mod.World.from_scenario(scenario, seed=seed)
+def run_world(scenario, threshold_um, seed=1, max_s=30.0, record_beam=False, fidelity=None, config=None):
+    w = world_mod.World.from_scenario(scenario, seed=seed, **({} if fidelity is None else {"fidelity": fidelity}))
     tr = w.truth()
     plane = Plane.make(tr.surface["normal"], tr.surface["point_mm"])
     centre = w.aim_point_mm - float((w.aim_point_mm - plane.point_mm) @ plane.normal) * plane.normal
     targets = ring_pattern(Plane.make(plane.normal, centre))
-    ctrl = Controller()
+    ctrl = Controller(config)
     ctrl.set_calibration(w.tool.nominal_offset_mm)
     ctrl.set_plane(plane.normal, plane.point_mm)
     ctrl.set_phase("treat")
