@@ -80,7 +80,8 @@ services:
     command: [micron, service, scoring]
     doc: scores a session against simulator truth and the post-operative image (the only reader of sim/truth; keeps what it read in <run>/truth.mcap)
     publishes: [sim/cmd/postop, scoring/result]
-    subscribes: [sim/truth/state, sim/truth/burn, sim/truth/postop, session/plan, session/state]
+    subscribes: [sim/truth/state, sim/truth/burn, sim/truth/postop, session/plan, session/state, vision/calibration,
+                 vision/surface]
   - name: web
     entry: services.web.node:main
     command: [micron, service, web]

@@ -321,12 +321,13 @@ class Renderer:
     def render(self, st: FrameState) -> tuple[np.ndarray, np.ndarray]:
         return self.render_camera(0, st), self.render_camera(1, st)
 
-    def render_camera(self, ci: int, st: FrameState) -> np.ndarray:
+    def render_camera(self, ci: int, st: FrameState, with_tool: bool = True) -> np.ndarray:
         # scene "albedo" (surface, beam, tool) lit by the microscope: radiance = gain * alb + noise
         alb = self._albedo_image(ci, st.eye_pose)
         if st.beam_hit_mm is not None:
             self._add_beam(ci, alb, st)
-        self._add_tool(ci, alb, st)
+        if with_tool:
+            self._add_tool(ci, alb, st)
         noise = self._noise[ci]
         cv2.setRNGSeed(streams.seed32(self.seed, "sensor", ci, st.frame_index))
         cv2.randn(noise, 0.0, self.p.noise_sigma_dn / 255.0)

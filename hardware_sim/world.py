@@ -394,6 +394,12 @@ class World:
         """(left, right) bgr8 images of the current scene for the latest frame (call when frame_due)."""
         return self.renderer.render(self.frame_state())
 
+    def postop_photo(self) -> np.ndarray:
+        """The post-operative photograph the lab takes: the left camera's view of the surface now, the
+        probe withdrawn and the aiming beam off (bgr8, distortion and noise as any frame)."""
+        st = FrameState(self.frame_index + 1, self.eye.pose(self.t_s), self._tip, self._dir, None, False, ())
+        return self.renderer.render_camera(0, st, with_tool=False)
+
     def postop_image(self, half_extent_mm: float = 4.0, mm_per_px: float | None = None,
                      centre_uv_mm=None) -> tuple[np.ndarray, PostopMapping]:
         """Top-down scan of the surface (burns only) in eye-frame (x, y), and its pixel mapping."""

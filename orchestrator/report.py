@@ -165,6 +165,8 @@ def result_from_session(report: Mapping[str, Any], plan: m.Plan, score: m.Score 
     extra = {k: v for k, v in report.items() if k not in ("scenario", "seed", "threshold_um", "rate_hz", "versions")}
     if score is not None:
         extra["postop_png"] = score.postop_png
+        if score.photo_summary:     # the post-operative photograph, registered as the paper's lab would
+            extra["photo_summary"] = dict(score.photo_summary)
     result = build_result(
         scenario=report["scenario"], seed=report["seed"], threshold_um=report["threshold_um"] or None,
         rate_hz=report["rate_hz"] or None, targets_mm=[t.p_mm for t in plan.targets],

@@ -102,8 +102,12 @@ class Message:
         if version != cls.VERSION:
             raise DecodeError(key, "schema_version", f"unknown version {version!r} (this side speaks {cls.VERSION})")
         values = {}
+        defaults = {f.name for f in dataclasses.fields(cls)
+                    if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
         for name, spec in cls.specs().items():
             if name not in obj:
+                if name in defaults:     # added later with a default: an older sender or recording lacks it
+                    continue
                 raise DecodeError(key, name, "missing")
             values[name] = _from_wire(obj[name], spec, key, name)
         msg = cls(**values)

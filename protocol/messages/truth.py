@@ -53,6 +53,10 @@ class SimPostop(Message):
     data: bytes = F("bytes", doc="bgr8 rows")
     origin_mm: np.ndarray = A((2,), unit="mm", doc="eye-frame (x, y) of pixel (0, 0)'s centre")
     mm_per_px: float = F("float", unit="mm")
+    photo_width_px: int = F("int", 0, unit="px")
+    photo_height_px: int = F("int", 0, unit="px")
+    photo_data: bytes = F("bytes", b"", doc="the left camera's photograph of the surface, probe withdrawn: bgr8 "
+                                           "rows, not registered to anything (scoring registers it)")
 
 
 @dataclass
@@ -76,3 +80,5 @@ class Score(Message):
     image_summary: dict = F("dict", doc="the same from the post-operative image")
     targets: list = F("list", item=F("msg", msg=TargetScore).metadata["spec"])
     postop_png: str = F("str", doc="path of the annotated post-operative image")
+    photo_summary: dict = F("dict", {}, doc="the same from the post-operative photograph, registered to the plan "
+                                            "through the software's own camera matrix and plane")

@@ -24,6 +24,7 @@ from protocol.codec import DecodeError
 from services.node import Node, serve
 from services.recorder.service import Recorder
 from services.scoring import core
+from services.scoring.photo import score_photo
 
 TRUTH_FILE = "truth.mcap"
 
@@ -55,6 +56,12 @@ class ScoringNode:
         self.subscribe_truth("sim/truth/postop", m.SimPostop, self.on_postop)
         node.subscribe("session/plan", self.on_plan)
         node.subscribe("session/state", self.on_state)
+        # the software's own camera matrix and plane: the photograph is registered through them
+        self.calibration: m.Calibration | None = None
+        self.surface: m.Surface | None = None
+        self.photo_summary: dict = {}
+        node.subscribe("vision/calibration", lambda c: setattr(self, "calibration", c))
+        node.subscribe("vision/surface", lambda s: setattr(self, "surface", s))
 
     def subscribe_truth(self, rel: str, cls, handler) -> None:
         """Decoded for the score and kept as received for truth.mcap (a malformed sample is rejected and
@@ -110,9 +117,25 @@ class ScoringNode:
         image = np.frombuffer(img.data, np.uint8).reshape(img.height_px, img.width_px, 3)
         path = Path(self.out_dir) / "postop.png" if self.out_dir else None
         self.session.score_image(image, img.origin_mm, img.mm_per_px, path)
+        self.photo_summary = self.score_photo(img)
         if self.out_dir:
             Path(self.out_dir, "score.json").write_text(json.dumps(self.session.to_dict(), indent=2))
         self.publish(postop_png=str(path or ""))
+
+    def score_photo(self, img: m.SimPostop) -> dict:
+        """The lab's score from the photograph (services/scoring/photo.py), or why there is none."""
+        if not img.photo_data:
+            return {}
+        if self.calibration is None or self.surface is None:
+            return {"missing": "no calibration or surface from vision to register the photograph with"}
+        photo = np.frombuffer(img.photo_data, np.uint8).reshape(img.photo_height_px, img.photo_width_px, 3)
+        targets = np.array([t.p_mm for t in self.plan.targets]).reshape(-1, 3)
+        s = self.surface
+        res = score_photo(photo, self.calibration.M_left, s.point_mm, s.axis_u, s.axis_v, targets,
+                          Path(self.out_dir) / "postop-photo.png" if self.out_dir else None)
+        errors = [None if not np.isfinite(e) else float(e) for e in res.errors_um]
+        return {**res.summary.as_dict(), "errors_um": errors, "calibration_id": self.calibration.calibration_id,
+                "surface_id": s.surface_id}
 
     def publish(self, postop_png: str = "") -> None:
         s = self.session
@@ -125,7 +148,7 @@ class ScoringNode:
                                    error_um=float(t.error_um) if t.error_um is not None else -1.0,
                                    image_error_um=float(t.image_error_um) if t.image_error_um is not None else -1.0)
                      for t in s.targets],
-            postop_png=postop_png))
+            postop_png=postop_png, photo_summary=self.photo_summary))
 
 
 def main(argv: list[str]) -> int:

@@ -144,6 +144,22 @@ def test_missing_field_and_bad_choice():
         protocol.decode(msgpack.packb(f), m.CameraFrame, "k")
 
 
+def test_a_field_added_with_a_default_decodes_from_an_older_sender():
+    """Score.photo_summary came later, with a default: a Score recorded before it still decodes (with the
+    default); a field without a default is still refused when missing."""
+    w = sample(m.Score).to_wire()
+    del w["photo_summary"]
+    assert protocol.decode(msgpack.packb(w), m.Score, "k").photo_summary == {}
+    del w["image_summary"]
+    _refused_as(w, m.Score, "image_summary", "missing")
+
+
+def _refused_as(wire, cls, field, reason):
+    with pytest.raises(DecodeError) as e:
+        protocol.decode(msgpack.packb(wire), cls, "some/key")
+    assert e.value.field == field and reason in e.value.reason
+
+
 def test_protocol_doc_is_current():
     from protocol import docgen
     assert docgen.main(["--check"]) == 0, "docs/protocol.md is stale: run python -m protocol.docgen"
