@@ -8,7 +8,13 @@ DEFAULT_CONFIG: dict = {
     "kp": 0.2,  # eq. 13 gain per pose tick (1 kHz) on the in-plane beam error
     "kd": 0.0,  # eq. 13 gain on the per-tick change of that error
     "kz": 0.3,  # eq. 15 gain; 1.0 is the paper's, the incremental law rings above ~0.6 with a 100 Hz plant
-    "pd_base": "goal",  # "goal" (incremental, default) or "tip" (paper-literal eq. 13)
+    "pd_base": "goal",  # "goal" (incremental eq. 13+15), "tip" (paper-literal eq. 13) or "aim" (servo.AimServo:
+                        # eq. 12 at target + a learnt correction, for a rate-limited plant; configs/controller.yaml)
+    "ki_aim": 0.03,  # "aim": per-tick gain of the in-plane correction on the error the plant will not close
+    "kz_aim": 0.02,  # "aim": per-tick gain of the depth trim along the probe
+    "plant_tau_s": 0.005,  # "aim": the lag the servo's plant model follows its goal with (assumption)
+    "plant_speed0_mm_s": 10.0,  # "aim": the model's tip speed until moves measure it
+    "transit_mm": 0.1,  # "aim": a lead over this is a move (speed learnt on it, correction held)
     "d_lim_mm": 3.0,  # tip-to-surface distance held during treatment (assumption)
     "depth_tolerance_mm": 0.3,  # |d_tip - d_lim| allowed at firing (assumption)
     "threshold_um": 100.0,  # firing threshold when a Treat program gives none (paper: 20, 50, 100)
@@ -27,5 +33,24 @@ DEFAULT_CONFIG: dict = {
     "kalman_gate_chi2": 16.0,  # innovation gate (None: off)
     "kalman_gate_resets_after": 3,  # this many gated frames in a row re-initialise the bias
     "pose_history_s": 0.5,  # geometric predictions kept for late vision results
+    "beam_estimate": "fused",  # "fused": geometry at the pose rate + a Kalman bias from vision (kalman.py);
+    #                            "vision": the paper's Kalman filter on vision alone between frames
+    "vision_kf_q_mm2_per_s3": 1.0,  # "vision": white-acceleration density of the spot's motion (assumption)
+    "depth_axis": "goal",  # eq. 15's n_tool: "goal" (the candidate goal's axis through the RCM, so the depth
+    #                        move leaves the beam put) or "target" (eq. 12's, RCM to target: the paper's)
     "offset_mm": NOMINAL_TIP_OFFSET_MM,  # until set_calibration
+}
+
+# What a treat program's `algorithm` (ControllerProgram.algorithm) changes in the configuration above.
+# "micron" is the configuration as given; "paper" is the paper's section II.D as written: eq. 13 from the
+# measured tip, eq. 15 at kz = 1 along eq. 12's n_tool, the beam from a Kalman filter on vision alone.
+# Its gains are its own (the paper gives none; Pd is taken as 0): from the tip, kp is the fraction of the
+# beam error put into the goal's lead, so the tip moves at ~2 pi f_loop kp e (5 /s with the Stewart
+# platform's 40 Hz loop), and the vision-only estimate is 20-50 ms late: in the toy loop (100 Hz plant)
+# kp 0.03-0.05 oscillated and burnt nothing, 0.01-0.02 burnt every target (docs/paper-baseline.md).
+# controller.yaml's `algorithms:` may add to or change these.
+ALGORITHMS: dict[str, dict] = {
+    "micron": {},
+    "paper": {"pd_base": "tip", "kz": 1.0, "kp": 0.02, "kd": 0.0, "beam_estimate": "vision",
+              "depth_axis": "target", "vision_kf_q_mm2_per_s3": 1.0},
 }
