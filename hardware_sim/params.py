@@ -283,6 +283,8 @@ class FrameTimingParams:
     enabled: bool
     content_lag_ms: float
     drop_probability: float
+    late_probability: float
+    late_max_ms: float
 
 
 @dataclass(frozen=True)
@@ -313,6 +315,11 @@ class LooksParams:
 
 
 @dataclass(frozen=True)
+class BurnSmearParams:
+    enabled: bool      # no parameter of its own: the smear is the beam's path during base.yaml's pulse
+
+
+@dataclass(frozen=True)
 class RealismParams:
     bent_fibre: BentFibreParams
     asap_field_error: AsapFieldErrorParams
@@ -326,6 +333,7 @@ class RealismParams:
     cockle: CockleParams
     laser: LaserRealismParams
     looks: LooksParams
+    burn_smear: BurnSmearParams
 
 
 if tuple(f.name for f in dataclasses.fields(RealismParams)) != EFFECTS:

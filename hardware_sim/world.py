@@ -136,10 +136,16 @@ class World:
                                            self.tool.nominal_offset_mm)
         self.asap = Asap(p.asap, seed, rz, self.dt_s)
         self.laser = Laser(p.laser, p.time.exposure_s, rz.laser, self.dt_s, seed)
+        self._smear_on = rz.burn_smear.enabled
+        self._smear: dict | None = None    # the pulse in progress: its burn, spot shape and the beam's path
         ft = rz.frame_timing
         self._lag_ticks = int(round(ft.content_lag_ms * 1e-3 / self.dt_s)) if ft.enabled else 0
         self._drop_p = ft.drop_probability if ft.enabled else 0.0
         self._drop_g = streams.rng(seed, "frame_drop")
+        self._late_p = ft.late_probability if ft.enabled else 0.0
+        self._late_max_ticks = max(1, int(ft.late_max_ms * 1e-3 / self.dt_s))
+        self._late_g = streams.rng(seed, "frame_late")
+        self.frame_late_ticks = 0      # how many ticks after its trigger the latest frame is handed over
         self._blur_n = rz.motion_blur.samples if rz.motion_blur.enabled else 1
         self._exp_ticks = max(1, int(round(p.time.exposure_s / self.dt_s)))
         # the scene's recent past (tip, beam direction, platform pose) for lagged and blurred frames
@@ -280,6 +286,8 @@ class World:
         self._update_pose(R_h, p_h)
 
         events: tuple[LaserEvent, ...] = ()
+        if self._smear is not None:
+            self._smear_step(stamp, t)
         if self.laser.due():
             events = (self._fire(stamp, t),)
         if op is not None and op.due(t):
@@ -300,6 +308,8 @@ class World:
             else:
                 self.frame_index += 1
                 self.frame_stamp_ns = stamp
+                self.frame_late_ticks = (int(self._late_g.integers(1, self._late_max_ticks + 1))
+                                         if self._late_p > 0.0 and self._late_g.random() < self._late_p else 0)
         sample = self.asap.measure(stamp, self._R_p, self._p_p, R_h, p_h)
         return StepOutput(stamp, sample, frame_due, self.frame_index, events, self.manipulator.saturated)
 
@@ -324,9 +334,36 @@ class World:
             diameter_mm, stretch, angle_rad = las.next_spot_shape()
             self.texture.draw_burn(burn.center_uv_mm, diameter_mm, self.params.render.burn_edge_um * 1e-3,
                                    self._burn_bgr, stretch, angle_rad)
+            if self._smear_on:
+                self._smear = {"index": len(las.burns) - 1, "shape": (diameter_mm, stretch, angle_rad),
+                               "path": [X_e.copy()], "end_ns": stamp + las.pulse_ns}
         if self.operator is not None:
             self.operator.on_burn(t)
         return LaserEvent(stamp, bid, las.pulse_ns)
+
+    def _smear_step(self, stamp: int, t: float) -> None:
+        """The pulse goes on where the beam is now (realism `burn_smear`); at its end the burn is the
+        union of the spots along the path (drawn every fifth of a diameter) and its centre the path's mean."""
+        sm, las = self._smear, self.laser
+        if stamp < sm["end_ns"]:
+            hit = self.eye.intersect(self._tip + self._R_p @ las.treatment_offset_p_mm, self._dir, t)
+            if hit is not None:
+                sm["path"].append(hit[1].copy())
+            return
+        self._smear = None
+        path = np.asarray(sm["path"], float)
+        diameter_mm, stretch, angle_rad = sm["shape"]
+        last = path[0]
+        for k in range(1, len(path)):
+            if np.linalg.norm(path[k, :2] - last[:2]) >= 0.2 * diameter_mm or (k == len(path) - 1 and k > 0
+                                                                                and np.any(path[k] != last)):
+                self.texture.draw_burn(path[k, :2], diameter_mm, self.params.render.burn_edge_um * 1e-3,
+                                       self._burn_bgr, stretch, angle_rad)
+                last = path[k]
+        old = las.burns[sm["index"]]
+        centre_e = path.mean(axis=0)
+        las.burns[sm["index"]] = Burn(old.burn_id, old.stamp_ns, self.eye.pose(t).to_world(centre_e), centre_e,
+                                      centre_e[:2].copy(), self.eye.normal_eye(centre_e))
 
     # ---------------------------------------------------------------------------------- images
 
@@ -356,6 +393,12 @@ class World:
     def render_pair(self) -> tuple[np.ndarray, np.ndarray]:
         """(left, right) bgr8 images of the current scene for the latest frame (call when frame_due)."""
         return self.renderer.render(self.frame_state())
+
+    def postop_photo(self) -> np.ndarray:
+        """The post-operative photograph the lab takes: the left camera's view of the surface now, the
+        probe withdrawn and the aiming beam off (bgr8, distortion and noise as any frame)."""
+        st = FrameState(self.frame_index + 1, self.eye.pose(self.t_s), self._tip, self._dir, None, False, ())
+        return self.renderer.render_camera(0, st, with_tool=False)
 
     def postop_image(self, half_extent_mm: float = 4.0, mm_per_px: float | None = None,
                      centre_uv_mm=None) -> tuple[np.ndarray, PostopMapping]:

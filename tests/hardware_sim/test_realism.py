@@ -148,3 +148,58 @@ def test_laser_trigger_latency_offset_and_spot_sizes():
     d = np.array([s[0] for s in shapes])
     assert 0.05 < d.std() / d.mean() < 0.15 and all(1.0 <= s[1] <= 1.1 for s in shapes)
     assert bid == b.burn_id
+
+
+def _fire_while_moving(fidelity: str):
+    """A clamped world told to move its tip 0.4 mm sideways, fired as it starts: the burn, and the beam's
+    hits over the pulse."""
+    w = World.from_scenario("clamped", seed=5, fidelity=fidelity)
+    w.set_enabled(True)
+    for _ in range(50):
+        w.step()
+    t = w.truth()
+    w.set_goal(t.tip_mm + np.array([0.4, 0.0, 0.0]), t.rcm_mm)
+    w.set_laser_armed(True)
+    w.request_fire()
+    hits, start = [], None
+    for _ in range(60):
+        out = w.step()
+        if out.laser_events:
+            start = out.stamp_ns
+        if start is not None and out.stamp_ns < start + w.laser.pulse_ns:
+            hits.append(w.truth().beam_hit_mm)
+    return w.truth().burns[0], np.asarray(hits)
+
+
+def test_burn_smear_centres_the_burn_on_the_pulses_path():
+    smeared, hits = _fire_while_moving("realistic")
+    still, hits_off = _fire_while_moving("realistic-burn_smear")
+    np.testing.assert_allclose(hits, hits_off)          # the switch changes the burn, not the motion
+    path_um = np.linalg.norm(hits[-1] - hits[0]) * 1e3
+    assert path_um > 30.0                                # the beam did move during the pulse
+    offset = still.center_mm - hits[0]                   # the treatment beam beside the aiming beam at the start
+    # off: the burn is where the pulse started; on: at the path's mean (same offset beside it)
+    assert np.linalg.norm(smeared.center_mm - (hits.mean(axis=0) + offset)) * 1e3 < 0.2 * path_um
+    assert np.linalg.norm(smeared.center_mm - still.center_mm) * 1e3 > 0.3 * path_um
+
+
+def test_late_frames_keep_their_stamp_and_are_announced_when_handed_over():
+    from services.device.driver import Result, make_driver
+    d = make_driver("sim")
+    assert d.configure({"scenario": "clamped", "seed": 2}) is Result.OK
+    assert d.activate() is Result.OK
+    assert d.reset("clamped", 2, "realistic") is Result.OK
+    assert d.world._late_p == pytest.approx(0.02)
+    d.world._late_p = 1.0                       # every frame late, for the test
+    sent = []                                   # (trigger stamp, hand-over stamp, seq)
+    for _ in range(400):
+        r = d.read(1_000_000)
+        pose = r.poses[-1]
+        for left, right in r.frames:
+            assert left.stamp_ns == right.stamp_ns < pose.stamp_ns
+            assert (pose.frame_seq, pose.frame_stamp_ns) == (left.seq, left.stamp_ns)   # announced on hand-over
+            sent.append((left.stamp_ns, pose.stamp_ns, left.seq))
+    late_ms = np.array([(h - t) / 1e6 for t, h, _ in sent])
+    assert len(sent) >= 10 and late_ms.min() >= 1 and late_ms.max() <= 30 and late_ms.std() > 3
+    assert [s for *_, s in sent] == sorted(s for *_, s in sent)                      # in order
+    d.finalize()

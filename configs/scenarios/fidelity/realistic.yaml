@@ -60,6 +60,9 @@ sim:
       content_lag_ms: 8.0       # assumption: a frame shows the scene this long before its stamp
                                 # (mid-exposure to the stamped trigger, 0-15 ms)
       drop_probability: 0.01    # assumption: a trigger the cameras miss, 0.1-2 %
+      late_probability: 0.02    # assumption: a frame handed over late (USB / driver hiccup), 0.5-5 %
+      late_max_ms: 30.0         # assumption: by 1 ms to this (uniform), 10-30; under the 33 ms frame period,
+                                # so frames still arrive in order
     cockle:                     # the paper slide is not flat (issue: "tens of um off a plane")
       enabled: true
       amplitude_um: 25.0        # assumption: 10-50 um
@@ -81,3 +84,6 @@ sim:
       speckle_contrast: 0.25    # assumption: aiming-beam speckle on paper, 0.1-0.5
       halo_fraction: 0.15       # assumption: scattered light in a halo, 0.05-0.3 of the core's power
       halo_sigma_factor: 3.0    # assumption: the halo's width in core sigmas, 2-5
+    burn_smear:                 # the beam moves during the 20 ms pulse (paper: 3.0 W, 20 ms): the burn is
+      enabled: true             # the union of the spots along its path, its centre the path's mean;
+                                # no parameter of its own (the pulse is base.yaml's, the path the world's)
