@@ -208,8 +208,15 @@ class World:
         return self._n * self.dt_s
 
     def set_goal(self, tip_mm, rcm_mm, offset_mm=None) -> None:
-        """Latest tip goal, RCM (ASAP mm) and the tool offset the commander assumes (platform frame)."""
-        self.manipulator.set_goal(tip_mm, rcm_mm, offset_mm)
+        """Latest tip goal, RCM (ASAP mm) and the tool offset the commander assumes (platform frame).
+
+        The Micron closes its loop on what ASAP measures (paper II.A): a goal in ASAP coordinates is
+        reached in ASAP coordinates, so the platform settles where the tracker's systematic field error
+        (realism `asap_field_error`, a translation of the measured pose) makes it *look* at the goal.
+        Driving the true pose to the goal instead left a steady gap of the field error that a law
+        from the measured tip (the paper's eq. 13) could never close. Zero on the ideal rig."""
+        shift = self.asap.field_error_mm(self._p_p)
+        self.manipulator.set_goal(np.asarray(tip_mm, float) - shift, np.asarray(rcm_mm, float) - shift, offset_mm)
 
     def set_enabled(self, enabled: bool) -> None:
         """Servo on/off (off, or locked in the manual scenario: neutral pose relative to the handle)."""

@@ -203,3 +203,27 @@ def test_late_frames_keep_their_stamp_and_are_announced_when_handed_over():
     assert len(sent) >= 10 and late_ms.min() >= 1 and late_ms.max() <= 30 and late_ms.std() > 3
     assert [s for *_, s in sent] == sorted(s for *_, s in sent)                      # in order
     d.finalize()
+
+
+def test_the_manipulator_closes_its_loop_on_what_asap_measures():
+    """With the tracker's field error on, a held goal is reached in ASAP coordinates (the measured tip
+    settles on it) and the true tip sits off it by the field error: the Micron servoes on ASAP."""
+    from scipy.spatial.transform import Rotation
+    others = [e for e in EFFECTS if e != "asap_field_error"]
+    w = World.from_scenario("clamped", seed=4, fidelity="-".join(["realistic"] + others))
+    w.set_enabled(True)
+    w.step()
+    t = w.truth()
+    goal = t.tip_mm + np.array([0.3, -0.2, 0.1])
+    w.set_goal(goal, t.rcm_mm, w.tool.offset_mm)     # the true offset: the goal is the tip's own
+    measured, true = [], []
+    for k in range(600):
+        out = w.step()
+        if k >= 400:
+            a = out.asap
+            measured.append(a.platform_p_mm + Rotation.from_quat(a.platform_q_xyzw).as_matrix() @ w.tool.offset_mm)
+            true.append(w.truth().tip_mm)
+    field_um = np.linalg.norm(w.asap.field_error_mm(w.truth().platform_p_mm)) * 1e3
+    assert field_um > 5.0                                           # the effect is there to see
+    assert np.linalg.norm(np.mean(measured, axis=0) - goal) * 1e3 < 0.3 * field_um
+    assert abs(np.linalg.norm(np.mean(true, axis=0) - goal) * 1e3 - field_um) < 0.3 * field_um
