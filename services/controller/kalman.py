@@ -22,7 +22,33 @@ from filterpy.kalman import KalmanFilter
 from .servo import project_onto_plane, unit
 
 
-class BeamEstimator:
+class _EstimateState:
+    """What both beam estimators answer alike: the plane's normal, the last vision update, the estimate."""
+
+    _normal: np.ndarray | None
+    _last_update_ns: int | None
+    _estimate: np.ndarray | None
+
+    def set_normal(self, normal) -> None:
+        self._normal = None if normal is None else unit(normal)
+
+    @property
+    def last_update_stamp_ns(self) -> int | None:
+        """Frame stamp of the last accepted vision measurement."""
+        return self._last_update_ns
+
+    @property
+    def estimate_mm(self) -> np.ndarray | None:
+        """Beam estimate at the latest predict() stamp (None before any pose)."""
+        return None if self._estimate is None else self._estimate.copy()
+
+    @property
+    def calibrated(self) -> bool:
+        """True once at least one vision measurement has been taken in."""
+        return self._last_update_ns is not None
+
+
+class BeamEstimator(_EstimateState):
     """Bias Kalman filter over the geometric beam prediction.
 
     q_mm2_per_s: random-walk spectral density of the bias (mm²/s).
@@ -89,25 +115,7 @@ class BeamEstimator:
         self._estimate: np.ndarray | None = None
         self._estimate_stamp_ns: int | None = None
 
-    def set_normal(self, normal) -> None:
-        self._normal = None if normal is None else unit(normal)
-
     # --- state ---------------------------------------------------------------------------------
-    @property
-    def last_update_stamp_ns(self) -> int | None:
-        """Frame stamp of the last accepted vision measurement."""
-        return self._last_update_ns
-
-    @property
-    def estimate_mm(self) -> np.ndarray | None:
-        """Beam estimate at the latest predict() stamp (None before any pose)."""
-        return None if self._estimate is None else self._estimate.copy()
-
-    @property
-    def calibrated(self) -> bool:
-        """True once at least one vision measurement has corrected the bias."""
-        return self._last_update_ns is not None
-
     def bias_mm(self, stamp_ns: int | None = None) -> np.ndarray:
         """The in-plane bias (vision - geometry) at stamp_ns (velocity-extrapolated if modelled)."""
         x = self._kf.x[:, 0]
@@ -229,7 +237,7 @@ class BeamEstimator:
             self._estimate = self._geo[-1] + self.bias_mm(self._estimate_stamp_ns)
 
 
-class VisionBeamFilter:
+class VisionBeamFilter(_EstimateState):
     """The paper's estimate (II.D, last paragraph): the beam spot from vision alone, a constant-velocity
     Kalman filter corrected by each frame at its stamp and extrapolated to every pose tick in between.
     No geometry enters it (the ASAP pose, the offset and the plane predict nothing here); the same
@@ -259,21 +267,6 @@ class VisionBeamFilter:
         self._P = np.eye(6)
         self._last_update_ns: int | None = None
         self._estimate: np.ndarray | None = None
-
-    def set_normal(self, normal) -> None:
-        self._normal = None if normal is None else unit(normal)
-
-    @property
-    def last_update_stamp_ns(self) -> int | None:
-        return self._last_update_ns
-
-    @property
-    def estimate_mm(self) -> np.ndarray | None:
-        return None if self._estimate is None else self._estimate.copy()
-
-    @property
-    def calibrated(self) -> bool:
-        return self._last_update_ns is not None
 
     def _in_plane(self, v: np.ndarray) -> np.ndarray:
         return v if self._normal is None else project_onto_plane(v, self._normal)
