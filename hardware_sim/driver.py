@@ -118,7 +118,8 @@ class SimDriver(Driver):
                                                burn_id=ev.burn_id, pulse_ns=ev.pulse_ns, refusals=[],
                                                check_error_um=check_um))
         burns = w.laser.burns
-        while self.burns_sent < len(burns):
+        # a burn's truth goes out once it is complete: with `burn_smear`, at the end of its pulse
+        while self.burns_sent < len(burns) and w.burn_final(self.burns_sent):
             b = burns[self.burns_sent]
             self.burns_sent += 1
             r.truth.append(("burn", m.SimBurn(stamp_ns=b.stamp_ns, burn_id=b.burn_id,

@@ -348,6 +348,10 @@ class World:
             self.operator.on_burn(t)
         return LaserEvent(stamp, bid, las.pulse_ns)
 
+    def burn_final(self, index: int) -> bool:
+        """Whether burn `index` of the laser's list is complete (not a smear still being laid down)."""
+        return self._smear is None or self._smear["index"] != index
+
     def _smear_step(self, stamp: int, t: float) -> None:
         """The pulse goes on where the beam is now (realism `burn_smear`); at its end the burn is the
         union of the spots along the path (drawn every fifth of a diameter) and its centre the path's mean."""

@@ -227,3 +227,23 @@ def test_the_manipulator_closes_its_loop_on_what_asap_measures():
     assert field_um > 5.0                                           # the effect is there to see
     assert np.linalg.norm(np.mean(measured, axis=0) - goal) * 1e3 < 0.3 * field_um
     assert abs(np.linalg.norm(np.mean(true, axis=0) - goal) * 1e3 - field_um) < 0.3 * field_um
+
+
+def test_the_burns_truth_leaves_the_driver_once_its_smear_is_complete():
+    from services.device.driver import Result, make_driver
+    d = make_driver("sim")
+    assert d.configure({"scenario": "clamped", "seed": 5}) is Result.OK and d.activate() is Result.OK
+    assert d.reset("clamped", 5, "realistic") is Result.OK
+    w = d.world
+    w.set_enabled(True)
+    w.set_goal(w.truth().tip_mm + np.array([0.4, 0.0, 0.0]), w.truth().rcm_mm)
+    w.set_laser_armed(True)
+    w.request_fire()
+    sent = []
+    for _ in range(60):
+        r = d.read(1_000_000)
+        sent += [msg for rel, msg in r.truth if rel == "burn"]
+    assert len(sent) == 1
+    final = w.truth().burns[0]
+    np.testing.assert_allclose(sent[0].center_mm, final.center_mm)     # the smeared centre, not the start
+    assert sent[0].stamp_ns == final.stamp_ns
