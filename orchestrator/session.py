@@ -15,7 +15,9 @@ from __future__ import annotations
 
 import json
 import logging
+import shutil
 import time
+from collections import Counter
 from pathlib import Path
 from typing import Callable, Protocol
 
@@ -33,6 +35,9 @@ from protocol import messages as m
 from protocol.rig import NOMINAL_TIP_OFFSET_MM
 
 PERMIT_RENEW_S = 0.1   # the device's permit lease is 500 ms
+# The probe rests this long after a scan or sweep: vision answers once it has the first frame after the
+# window and its exposure's poses; in lockstep nothing ticks without a program (it waited 5 s for them)
+REST_S = 0.1
 
 log = logging.getLogger("micron.orchestrator")
 
@@ -317,20 +322,24 @@ class Session:
         return self.program_id
 
     def run_trajectory(self, prog: motion.MotionProgram, **fields) -> tuple[int, int]:
-        wps = [m.Waypoint(t_s=float(w.t_s), tip_mm=np.asarray(w.tip_mm, float), rcm_mm=np.asarray(w.rcm_mm, float))
-               for w in prog.waypoints]
+        """Run `prog`, then rest REST_S where it ended; (start, end) of `prog` itself, device ns."""
+        wps = [m.Waypoint(t_s=float(t), tip_mm=np.asarray(tip, float), rcm_mm=np.asarray(rcm, float))
+               for t, tip, rcm in [*prog.waypoints, prog.waypoints[-1]._replace(t_s=prog.duration_s + REST_S)]]
         pid = self.send_program("trajectory", waypoints=wps, **fields)
         self.wait(lambda: self.ctrl is not None and self.ctrl.program_id == pid and self.ctrl.done,
                   f"the {prog.name} to finish")
         if self.ctrl.fault:
             raise SessionError(f"{prog.name}: controller fault {self.ctrl.fault}")
-        return self.ctrl.program_start_ns, self.ctrl.stamp_ns
+        start = self.ctrl.program_start_ns
+        return start, start + int(round(prog.duration_s * 1e9))
 
     def vision(self, action: str, start_ns: int = 0, end_ns: int = 0, path: str = "") -> m.VisionReply:
         return self.io.ask_vision(m.VisionRequest(action=action, start_ns=start_ns, end_ns=end_ns, path=path,
                                                   algorithm=self.cmd.algorithm if self.cmd else "micron"))
 
     def calibrate(self, out: Path) -> dict:
+        if self.cmd is not None and self.cmd.calibration:
+            return self.load_calibration(self.cmd.calibration, out)
         self.offset_mm = np.array(NOMINAL_TIP_OFFSET_MM)
         tip, axis, rcm = self.neutral()
         surface_point = tip + self.cfg["d_lim_mm"] * axis
@@ -343,6 +352,21 @@ class Session:
         self.offset_mm = np.asarray(reply.calibration.tip_offset_mm, float)
         self.transition("complete")
         return reply.report
+
+    def load_calibration(self, path: str, out: Path) -> dict:
+        """A saved calibration instead of the scan (cameras and tool unchanged); the run folder keeps a copy."""
+        self.progress_step("loading the calibration")
+        reply = self.vision("load_calibration", path=path)
+        self.calibration = reply.calibration
+        self.offset_mm = np.asarray(reply.calibration.tip_offset_mm, float)
+        report = dict(reply.report)
+        if Path(path).resolve() != (out / "calibration.json").resolve():
+            try:
+                shutil.copyfile(path, out / "calibration.json")
+            except OSError as exc:   # vision's file system, not necessarily this process's
+                report["copy"] = f"not copied into the run folder: {exc}"
+        self.transition("complete")
+        return report
 
     def reconstruct(self) -> dict:
         tip, axis, rcm = self.neutral()
@@ -432,12 +456,7 @@ class Session:
 
     def device_refusals(self) -> dict:
         """The device's refused shots of this session, counted by reason."""
-        out: dict[str, int] = {}
-        for e in self.laser:
-            if not e.fired:
-                for r in e.refusals:
-                    out[r] = out.get(r, 0) + 1
-        return out
+        return dict(Counter(r for e in self.laser if not e.fired for r in e.refusals))
 
     def progress_count(self) -> str:
         done, _ = self.progress.counts(self.ctrl)

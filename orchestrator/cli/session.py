@@ -217,7 +217,8 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
                                        rate_hz=float(args.rate_hz), seed=int(args.seed),
                                        pattern=str(Path(args.pattern).resolve()) if args.pattern else "",
                                        out_dir=str(out), request_id=time.time_ns() & ((1 << 62) - 1), until=getattr(args, "until", ""),
-                                       fidelity=fidelity_spec(args), algorithm=getattr(args, "algorithm", "micron"))
+                                       fidelity=fidelity_spec(args), algorithm=getattr(args, "algorithm", "micron"),
+                                       calibration=getattr(args, "calibration", None) or "")
                 t0 = time.monotonic()
                 run = SessionRun(endpoint, quiet=args.quiet, view=view)
                 phase = run.run(cmd, args.timeout)
@@ -317,7 +318,22 @@ def add_session_args(p: argparse.ArgumentParser, algorithms: tuple[str, ...] = m
     p.add_argument("--quiet", action="store_true")
 
 
+def calibration_file(value: str) -> str:
+    """--calibration: a calibration.json, or a run folder holding one; the absolute path."""
+    path = Path(value).expanduser()
+    if path.is_dir():
+        path = path / "calibration.json"
+    if not path.is_file():
+        raise argparse.ArgumentTypeError(f"{value}: no calibration.json there")
+    return str(path.resolve())
+
+
 def register(sub) -> None:
     p = sub.add_parser("session", help="run one session: calibrate, reconstruct, plan, treat, report")
     add_session_args(p)
+    p.add_argument("--calibration", type=calibration_file, default=None, metavar="PATH",
+                   help="use this saved calibration (a calibration.json, or the run folder of a session or of "
+                        "`micron calibrate`) instead of the calibration scan; only while the cameras and the "
+                        "tool are as they were when it was made (in the simulator: the same scenario, seed "
+                        "and fidelity)")
     p.set_defaults(func=cmd_session)

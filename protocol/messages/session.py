@@ -30,6 +30,8 @@ class SessionCommand(Message):
     algorithm: str = F("str", default="micron", choices=ALGORITHMS, doc="the pipeline: micron (this project's, "
                        "default) or paper (the paper's section II as written); vision and the controller get it "
                        "with their requests and programs")
+    calibration: str = F("str", default="", doc="a saved calibration.json to use instead of the calibration scan "
+                         "('' to calibrate); valid only while the cameras and the tool are as they were then")
 
     def validate(self) -> None:
         if self.command != "start":

@@ -166,10 +166,11 @@ class VisionNode:
                 self.node.publish("vision/surface", surf)
                 return m.VisionReply(ok=True, error="", calibration=cal, surface=surf, report=report)
             if req.action == "load_calibration":
-                cal = self.load(req.path)
-                return m.VisionReply(ok=True, error="", calibration=cal, surface=None, report={})
+                cal = self.load(req.path, req.algorithm)
+                return m.VisionReply(ok=True, error="", calibration=cal, surface=None,
+                                     report={"loaded_from": req.path, "algorithm": self.history.last_calibration.algorithm})
             return m.VisionReply(ok=True, error="", calibration=self.calibration, surface=self.surface, report={})
-        except (ValueError, FileNotFoundError, KeyError) as exc:
+        except (ValueError, OSError, KeyError, TypeError) as exc:   # a window short of samples, a bad file
             log.warning("vision: %s failed: %s", req.action, exc)
             return m.VisionReply(ok=False, error=f"{req.action}: {exc}", calibration=None, surface=None, report={})
 
@@ -183,9 +184,15 @@ class VisionNode:
         self.pipeline.set_calibration(cal.M_left, cal.M_right, cal.tip_offset_mm)
         self.node.publish("vision/calibration", cal)
 
-    def load(self, path: str) -> m.Calibration:
+    def load(self, path: str, algorithm: str = "") -> m.Calibration:
         from services.vision.calibrate import CalibrationResult
         res = CalibrationResult.load(path)
+        if algorithm and res.algorithm != algorithm:
+            raise ValueError(f"{path} was made by the {res.algorithm} pipeline, this session runs {algorithm}")
+        # what the frames are read with from now on (the image lag among it); it has no tip samples to
+        # refine its matrices with, and a saved session's were refined already
+        self.history.last_calibration = res
+        self.history.calibration_points = None
         cal = self.history.to_message(res, self.next_id)
         self.next_id += 1
         self.set_calibration(cal)

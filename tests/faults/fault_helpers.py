@@ -97,6 +97,7 @@ class Rig:
                                  env={"MICRON_SECURITY": "off", "MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
                                       "MICRON_SESSION_CONFIG": str(self.config),
                                       "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full")})
+        self.calibrations: dict[tuple[str, str], Path] = {}   # (scenario, session config) -> calibration.json
         self.launcher.start(timeout_s=60.0)   # a loaded machine starts the router slowly
         self.ready(RIG)
         self.session = zconfig.open_client(self.ep)
@@ -148,10 +149,27 @@ class Rig:
 
 
 def session_cli(rig: Rig, out: Path, scenario: str = "clamped") -> subprocess.Popen:
-    return subprocess.Popen(micron_argv(("micron", "session", "--scenario", scenario, "--threshold-um", "100", "--seed", "2",
-                                         "--out", str(out), "--endpoint", rig.ep, "--quiet", "--timeout", "300")),
-                            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env=rig.launcher.child_env())
+    """A session of seed 2. The faults are in treatment: after the first session of a scenario calibrated
+    (it saves calibration.json at once), the others load that calibration instead of scanning again, as an
+    operator does while the rig is unchanged (the same world here). That halves each session."""
+    argv = ["micron", "session", "--scenario", scenario, "--threshold-um", "100", "--seed", "2",
+            "--out", str(out), "--endpoint", rig.ep, "--quiet", "--timeout", "300"]
+    saved = rig.calibrations.get((scenario, str(rig.config)))
+    if saved is not None:
+        argv += ["--calibration", str(saved)]
+    return subprocess.Popen(micron_argv(tuple(argv)), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env=rig.launcher.child_env())
+
+
+def keep_calibration(rig: Rig, out: Path, scenario: str) -> None:
+    """The run's calibration, for the next sessions of the scenario; checks a loaded one was used."""
+    result = json.loads((out / "result.json").read_text())
+    key = (scenario, str(rig.config))
+    if key in rig.calibrations:
+        # (a killed orchestrator's result.json is the CLI's: it has no calibration section)
+        assert "calibration" not in result or result["calibration"]["loaded_from"] == str(rig.calibrations[key]), result["calibration"]
+    elif (out / "calibration.json").is_file() and "samples" in result.get("calibration", {}):   # scanned
+        rig.calibrations[key] = out / "calibration.json"
 
 
 def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, table: list, after_burns: int = 3,
@@ -191,6 +209,7 @@ def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, t
     after = [b for b in burns if b[1] > st.stamp_ns]
     window = [b for b in burns if b[1] <= st.stamp_ns]
     result = json.loads((out / "result.json").read_text())
+    keep_calibration(rig, out, scenario)
     reason = str(result.get("aborted", ""))
     row = {"fault": name, "mode": mode, "disarm_device_ms": round((st.stamp_ns - stamp0) / 1e6, 1),
            "disarm_wall_ms": round((t_dis - t0) * 1e3), "burns_after": len(after), "burns_in_window": len(window),
@@ -255,6 +274,7 @@ def router_killed(rig: Rig, mode: str, table: list) -> None:
     with w.lock:
         st = [s for t, s in w.statuses if t > t0 + 1.0][-1]
     result = json.loads((out / "result.json").read_text())
+    keep_calibration(rig, out, "clamped")
     after = [b for b in burns if b[1] > disarm_ns]
     wall = f"~{round(disarm_ms)} (real time)" if mode == "realtime" else "- (no status while the link is down)"
     table.append({"fault": "router", "mode": mode, "disarm_device_ms": round(disarm_ms, 1),

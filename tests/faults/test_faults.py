@@ -97,11 +97,14 @@ def test_forged_arm_and_permit_alone_never_fire(rt):
         arm.put(m.ArmRequest(stamp_ns=stamp, armed=True, program_id=1).encode())
         fire.put(m.LaserFire(stamp_ns=stamp, shot_id=10**9 + i, target_id=0, beam_error_um=0.0).encode())
         time.sleep(0.02)
+    # the arm-only shots judged before the permit is forged: the device judges each shot as it arrives,
+    # but shots and the permit travel on different keys, which nothing orders end to end
+    forged = lambda: [e for e in list(w.events[e0:]) if e.shot_id >= 10**9]
+    assert w.wait(lambda: len(forged()) >= 5, 10), w.events[e0:]
     permit.put(m.SessionPermit(stamp_ns=stamp, grant_id=77, permitted=True, operator_enable=True,
                                reason="forged").encode())
     fire.put(m.LaserFire(stamp_ns=stamp, shot_id=10**9 + 10, target_id=0, beam_error_um=0.0).encode())
     # the forged shots' own events (a late refusal of the last session's shots may still arrive)
-    forged = lambda: [e for e in list(w.events[e0:]) if e.shot_id >= 10**9]
     assert w.wait(lambda: len(forged()) >= 6, 10), w.events[e0:]
     refused = forged()
     assert all(not e.fired and e.refusals for e in refused), refused

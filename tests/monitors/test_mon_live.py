@@ -228,7 +228,7 @@ def _wait_page(page, until, timeout_s: float, every_s: float = 0.25, on_poll=Non
 
 def test_a_session_started_watched_and_aborted_from_the_web_page(rig):
     example = subprocess.Popen([sys.executable, str(ROOT / "examples" / "monitor.py"), "--connect", rig.endpoint,
-                                "--until-done", "--timeout", "150"], stdout=subprocess.PIPE,
+                                "--until-done", "--timeout", "300"], stdout=subprocess.PIPE,
                                stderr=subprocess.STDOUT, text=True, cwd=rig.base)
     term = Terminal(rig.endpoint)
     web = psutil.Process(rig.launcher.procs["web"].pid)
@@ -263,7 +263,8 @@ def test_a_session_started_watched_and_aborted_from_the_web_page(rig):
                 rig.save("web-monitor-treat.png", page.screenshot())
         watch.shot = False
         st = _wait_page(page, lambda s: s["phase"] in ("done", "aborted") and s["out_dir"] and "web" in s["out_dir"],
-                        100, on_poll=watch)
+                        # ~60 s on a quiet machine; 2-3x that while the rest of the suite loads both cores
+                        240, on_poll=watch)
         wall = time.monotonic() - wall0
         cpu = sum(web.cpu_times()[:2]) - cpu0
         assert st["phase"] == "done", f"{st}\n{rig.logs()}"

@@ -218,3 +218,39 @@ def test_the_sessions_algorithm_goes_to_vision_and_the_controller_and_into_the_r
     assert result["algorithm"] == "paper"
     # micron's by default (a start without it, e.g. the web page's)
     assert _start(tmp_path).algorithm == "micron"
+
+
+def test_a_saved_calibration_replaces_the_scan_and_the_run_folder_keeps_a_copy(tmp_path):
+    """`micron session --calibration`: vision loads the file (no scan program goes out), the session
+    goes on from the sweep, and the run folder holds the calibration it ran with."""
+    asked = []
+
+    class Recording(RigScript):
+        def ask_vision(self, req):
+            asked.append(req)
+            reply = super().ask_vision(req)
+            return m.VisionReply(**{**reply.__dict__, "report": {"loaded_from": req.path}}) \
+                if req.action == "load_calibration" else reply
+
+    saved = tmp_path / "earlier" / "calibration.json"
+    saved.parent.mkdir()
+    saved.write_text('{"made": "earlier"}')
+    out = tmp_path / "run"
+    rig = Recording(lambda io: Session(io, CFG))
+    assert rig.session.run(m.SessionCommand(**{**_start(out).__dict__, "calibration": str(saved)})) == "done"
+    assert [(r.action, r.path) for r in asked] == [("load_calibration", str(saved)), ("reconstruct", "")]
+    trajectories = [p for r, p in rig.sent if r == "controller/cmd" and p.kind == "trajectory"]
+    assert len(trajectories) == 1          # the sweep only
+    assert (out / "calibration.json").read_text() == saved.read_text()
+    result = json.loads((out / "result.json").read_text())
+    assert result["calibration"] == {"loaded_from": str(saved)}
+    # the offset the session plans with is the loaded calibration's
+    assert np.allclose(rig.session.offset_mm, _calibration()["tip_offset_mm"])
+    # a scan otherwise; and every trajectory rests REST_S past the window vision is asked about
+    asked.clear()
+    rig = Recording(lambda io: Session(io, CFG))
+    assert rig.session.run(_start(tmp_path / "scanned")) == "done"
+    assert [r.action for r in asked] == ["calibrate", "reconstruct"]
+    scan = next(p for r, p in rig.sent if r == "controller/cmd" and p.kind == "trajectory")
+    assert scan.waypoints[-1].t_s == pytest.approx(CFG["calibration_scan"]["duration_s"] + 0.1)
+    assert asked[0].end_ns - asked[0].start_ns == int(CFG["calibration_scan"]["duration_s"] * 1e9)
