@@ -172,9 +172,15 @@ def keep_calibration(rig: Rig, out: Path, scenario: str) -> None:
         rig.calibrations[key] = out / "calibration.json"
 
 
-def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, table: list, after_burns: int = 3,
-                       before_fault=None, scenario: str = "clamped") -> dict:
-    """Run a session, apply `fault` after `after_burns` burns, measure, check, record a row.
+def burns_before_fault(mode: str) -> int:
+    """Treatment under way: three burns in lockstep (a second of wall time); one in real time, where a
+    loaded 2-core machine took 15-50 s for three."""
+    return 3 if mode == "lockstep" else 1
+
+
+def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, table: list,
+                       after_burns: int | None = None, before_fault=None, scenario: str = "clamped") -> dict:
+    """Run a session, apply `fault` after `after_burns` burns (burns_before_fault), measure, check, record a row.
 
     "After the fault" is after the device disarmed, in its own clock: nothing may burn then. Between
     the fault and the device learning of it (a liveliness token takes a few ms to go) a healthy
@@ -183,6 +189,7 @@ def fault_in_treatment(rig: Rig, name: str, fault, mode: str, limit_ms: float, t
     w = rig.watch
     out = rig.base / f"run-{name}"
     n0 = len(w.burns())
+    after_burns = burns_before_fault(mode) if after_burns is None else after_burns
     cli = session_cli(rig, out, scenario)
     try:
         assert w.wait(lambda: len(w.burns()) - n0 >= after_burns or cli.poll() is not None, 240) \
@@ -254,7 +261,7 @@ def router_killed(rig: Rig, mode: str, table: list) -> None:
     n0 = len(w.burns())
     cli = session_cli(rig, out)
     try:
-        assert w.wait(lambda: len(w.burns()) - n0 >= 3, 240), "treatment never burnt 3"
+        assert w.wait(lambda: len(w.burns()) - n0 >= burns_before_fault(mode), 240), "treatment never burnt"
         with w.lock:
             stamp0 = w.stamp
         mark = rig.log_mark()
@@ -294,7 +301,7 @@ def tracker_killed(rig: Rig, mode: str, table: list) -> None:
     if default != QUICK_CONFIG:
         rig.session_config(QUICK_CONFIG)
     try:
-        fault_in_treatment(rig, "tracker", lambda: rig.kill("tracker"), mode, 1000, table, after_burns=2,
+        fault_in_treatment(rig, "tracker", lambda: rig.kill("tracker"), mode, 1000, table, after_burns=min(2, burns_before_fault(mode)),
                            scenario="phantom")
     finally:
         if default != QUICK_CONFIG:
