@@ -81,6 +81,7 @@ class Controller:
         self._program_start: int | None = None
         self._paused_ns: int | None = None   # device stamp the running program was paused at
         self._done = False
+        self._finish_ns: int | None = None   # every target burnt: done once the last pulse is over
         self._fault: str | None = None
         self._goal_tip: np.ndarray | None = None
         self._goal_rcm: np.ndarray | None = None
@@ -186,6 +187,7 @@ class Controller:
         self._program_start = stamp_ns
         self._paused_ns = None
         self._done = False
+        self._finish_ns = None
         self._fault = None
         self._prev_e = None
         self._pending = None
@@ -304,7 +306,10 @@ class Controller:
             nxt += 1
         self._prev_e = None
         if nxt >= len(p.target_ids):
-            self._done = True
+            # done when the last pulse has ended, not when it began: the probe holds till then (a move
+            # would smear the burn), and in lockstep nothing ticks after a program is done, so a burn
+            # still being laid down would never be finished
+            self._finish_ns = max(stamp_ns, self._hold_until_ns or stamp_ns)
             self._trigger.finish()
             return
         self._idx = nxt
@@ -357,9 +362,14 @@ class Controller:
     # --- treatment ----------------------------------------------------------------------------
     def _treat_tick(self, stamp_ns: int, prog: Treat, tip, est, plane: Plane) -> TickOutput:
         trig = self._trigger
+        if self._finish_ns is not None and stamp_ns >= self._finish_ns:
+            self._done = True
         if self._done or self._fault is not None:
             self._err_um = None
             return self._hold_goal(stamp_ns, "done", prog.rcm_mm)
+        if self._finish_ns is not None:
+            self._err_um = None
+            return self._hold_goal(stamp_ns, "firing", prog.rcm_mm)   # the last pulse is still on
         if trig.state == FIRING:
             if stamp_ns - trig.fire_stamp_ns > self.config["laser_event_timeout_s"] * 1e9:
                 # No confirmation of the burn: refuse to guess whether it happened; stop treating.

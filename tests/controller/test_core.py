@@ -286,6 +286,24 @@ def test_goal_held_still_while_the_pulse_runs():
     assert out.goal.mode in ("servo", "eq12")  # after the pulse: on to target 1
 
 
+def test_the_treatment_is_done_when_its_last_pulse_has_ended():
+    """Not when it began: the probe holds through it, and in lockstep nothing ticks after a program is
+    done, so a burn still being laid down (a smear) would never be finished."""
+    ctrl, loop, _ = make_treat_loop(50.0, toy=ToyConfig(seed=9), n_targets=1)
+    f = _fire_once(ctrl, loop)
+    t_ev = loop.t_ns
+    ctrl.on_laser_event(t_ev, f.target_id, 0, fired=True, pulse_ns=20 * MS)
+    held = ctrl._goal_tip.copy()
+    p, R = loop.true_pose()
+    for k in range(1, 20):
+        out = ctrl.on_pose(t_ev + k * MS, p, R)
+        assert not ctrl.program_done and out.goal.mode == "firing", k
+        np.testing.assert_allclose(out.goal.tip_mm, held)
+        assert ctrl.state().burns_done == 1
+    ctrl.on_pose(t_ev + 20 * MS, p, R)
+    assert ctrl.program_done
+
+
 def test_same_events_same_outputs():
     """No wall clock: one seed, one result, bit for bit."""
     runs = []
