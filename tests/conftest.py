@@ -16,6 +16,9 @@ from orchestrator.cli.launcher import Launcher, free_port  # noqa: E402
 # of a session's CPU. The formats have their own tests (tests/recorder, tests/vision/test_vision_reprocess),
 # and the phantom session (tests/tracker/test_tracker_session.py) records with the default.
 os.environ.setdefault("MICRON_RECORD_FRAMES", "raw")
+# sessions started without --fidelity run on the software's own model (the CLI's default is realistic);
+# the tests of the realistic rig ask for it by name
+os.environ.setdefault("MICRON_FIDELITY", "ideal")
 
 
 @pytest.fixture

@@ -276,14 +276,15 @@ def cmd_session(args: argparse.Namespace) -> int:
     return code
 
 
-# Opt-in until a default-config `make run` is shown to burn every target on the realistic rig
-# (docs/fidelity.md says where that stands).
-DEFAULT_FIDELITY = "ideal"
+# The realistic rig since a default-config `make run` burns every target on it (docs/fidelity.md);
+# MICRON_FIDELITY=ideal for the software's own model (the test suite's default: tests/conftest.py)
+def default_fidelity() -> str:
+    return os.environ.get("MICRON_FIDELITY") or "realistic"
 
 
 def fidelity_spec(args: argparse.Namespace) -> str:
     """`--fidelity` with `--without` effects: `realistic`, `ideal` or `realistic-<effect>-...`."""
-    spec = "-".join([getattr(args, "fidelity", DEFAULT_FIDELITY), *(getattr(args, "without", None) or [])])
+    spec = "-".join([getattr(args, "fidelity", None) or default_fidelity(), *(getattr(args, "without", None) or [])])
     from hardware_sim.fidelity import parse_fidelity   # the profile and effect names only
     parse_fidelity(spec)
     return spec
@@ -301,9 +302,9 @@ def add_session_args(p: argparse.ArgumentParser, algorithms: tuple[str, ...] = m
                         "fixed-z DLT and eqs. 1-4's fit, stereo beam spots + RANSAC, eq. 13 from the tip with eq. 15 "
                         f"at kz = 1, a Kalman filter on vision alone; docs/paper-baseline.md); default {default_algorithm}; "
                         "recorded in result.json and calibration.json and printed in the row")
-    p.add_argument("--fidelity", choices=("realistic", "ideal"), default=DEFAULT_FIDELITY,
+    p.add_argument("--fidelity", choices=("realistic", "ideal"), default=default_fidelity(),
                    help="the simulated rig: realistic (hidden geometry, motors, latency, optics) or ideal "
-                        f"(the software's own model; default {DEFAULT_FIDELITY}); recorded in result.json")
+                        f"(the software's own model); default {default_fidelity()} (MICRON_FIDELITY); recorded in result.json")
     p.add_argument("--without", nargs="*", default=[], choices=_effects(), metavar="EFFECT",
                    help="effects of the realistic rig switched off (the error budget): " + ", ".join(_effects()))
     p.add_argument("--scenario", choices=("clamped", "handheld", "manual", "phantom"), default="clamped")

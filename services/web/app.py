@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import asyncio
 import json
+import os
 import struct
 import threading
 import time
@@ -69,9 +70,14 @@ def session_command(body: dict, runs_dir: Path, current_out_dir: str = "") -> m.
         if not p.is_file():
             raise ValueError(f"pattern file {p}: not found on the monitor's machine")
         pattern = str(p)
+    # the simulated rig, as `micron session` picks it (ignored by a real device)
+    fidelity = str(body.get("fidelity") or os.environ.get("MICRON_FIDELITY") or "realistic")
+    if fidelity not in ("realistic", "ideal"):
+        raise ValueError(f"fidelity {fidelity!r}: realistic or ideal")
     out = runs_dir / datetime.now().strftime(f"%Y%m%d-%H%M%S-{scenario}-s{seed}-web")
     return m.SessionCommand(command="start", scenario=scenario, threshold_um=threshold_um, rate_hz=rate_hz,
-                            seed=seed, pattern=pattern, out_dir=str(out.resolve()), request_id=request_id, until="")
+                            seed=seed, pattern=pattern, out_dir=str(out.resolve()), request_id=request_id, until="",
+                            fidelity=fidelity)
 
 
 @dataclass(eq=False)  # hashed by identity: kept in a set
