@@ -48,7 +48,8 @@ def test_sweep_on_a_dask_cluster_resumes_and_reports_failures(tmp_path):
     dask = str(Path(sys.executable).with_name("dask"))
     port = _port()
     addr = f"tcp://127.0.0.1:{port}"
-    env = dict(os.environ)
+    # the sweep is under test, not its sessions' recordings: no frames in them (~30 % of a session's CPU)
+    env = dict(os.environ, MICRON_RECORD_EXCLUDE="device/camera/**")
     procs = [subprocess.Popen([dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, env=env)]
     try:

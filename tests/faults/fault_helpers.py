@@ -96,7 +96,10 @@ class Rig:
         self.launcher = Launcher(endpoint=self.ep, only=RIG, log_dir=base / "logs",
                                  env={"MICRON_SECURITY": "off", "MICRON_CLOCK": clock, "MICRON_SCENARIO": "clamped",
                                       "MICRON_SESSION_CONFIG": str(self.config),
-                                      "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full")})
+                                      "MICRON_RECORD_FAIL_WHEN": str(base / "disk-full"),
+                                      # what the faults do to a recording is read from its other keys;
+                                      # frames were ~30 % of a session's CPU (the recorder compressing them)
+                                      "MICRON_RECORD_EXCLUDE": "device/camera/**"})
         self.calibrations: dict[tuple[str, str], Path] = {}   # (scenario, session config) -> calibration.json
         self.launcher.start(timeout_s=60.0)   # a loaded machine starts the router slowly
         self.ready(RIG)

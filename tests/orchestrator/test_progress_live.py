@@ -48,7 +48,9 @@ def rig(tmp_path_factory):
     env.pop("MICRON_PROGRESS", None)
     saved = dict(os.environ)
     os.environ.update(env)
-    launcher = Launcher(endpoint=ep, env={"MICRON_CLOCK": "accelerated"}, log_dir=tmp / "logs")
+    # the display is under test, not the recording: no frames in it (~30 % of a session's CPU)
+    launcher = Launcher(endpoint=ep, env={"MICRON_CLOCK": "accelerated", "MICRON_RECORD_EXCLUDE": "device/camera/**"},
+                        log_dir=tmp / "logs")
     try:
         launcher.start(timeout_s=ROUTER_START_S)
         beats = wait_for_services(launcher.names(), ep, timeout_s=300)

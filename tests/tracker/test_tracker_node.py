@@ -38,7 +38,9 @@ def test_tracker_node_answers_every_frame(without_acl, endpoint, launch, tmp_pat
         s.declare_subscriber(K.key("tracker/heartbeat"), lambda x: beats.put(1))
         beats.get(timeout=30)
         assert list(s.liveliness().get(K.key("lockstep/tracker"), timeout=5.0)), "no lockstep token"
-        put = lambda rel, msg: s.put(K.key(rel), msg.encode())
+        # block, as the device's publishers do: zenoh's default drops a 1.4 MB frame when the link is
+        # congested, which a loaded machine did once (no pose for a frame that never arrived)
+        put = lambda rel, msg: s.put(K.key(rel), msg.encode(), congestion_control=zenoh.CongestionControl.BLOCK)
 
         def send(stamp, seq, img):
             put("device/camera/left", m.CameraFrame(stamp_ns=stamp, seq=seq, camera="left", width_px=800,
