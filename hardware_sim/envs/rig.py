@@ -54,7 +54,11 @@ def fidelities() -> tuple[str, ...]:
     return tuple(getattr(params, "FIDELITIES", ("ideal",)))
 
 
-def make_world(scenario: str, seed: int, fidelity: str | None) -> World:
+def make_world(scenario: str, seed: int, fidelity: str | None, sim_overrides: dict | None = None) -> World:
+    """`sim_overrides` (a nested dict merged into the scenario's `sim:`) is for benches that vary a
+    world parameter; the software never sees it."""
+    if sim_overrides:
+        return World.from_scenario(scenario, seed=seed, overrides=sim_overrides, fidelity=fidelity or "ideal")
     if "fidelity" in inspect.signature(World.from_scenario).parameters:
         if fidelity is None:
             return World.from_scenario(scenario, seed=seed)
@@ -148,7 +152,7 @@ class _Vision:
 
 
 def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: str | dict = "session",
-            pattern_uv_mm=None) -> PreparedRig:
+            pattern_uv_mm=None, sim_overrides: dict | None = None) -> PreparedRig:
     """Calibrate, reconstruct and plan on a fresh World(scenario, seed); the world is left where the
     session's treatment would start."""
     from orchestrator import motion, patterns  # the session's programs and plan, pure modules
@@ -161,7 +165,7 @@ def prepare(scenario: str, seed: int, fidelity: str | None = None, calibration: 
     how = cfg["scenarios"].get(scenario, {"mode": "automated", "tracking": False})
     if how.get("mode", "automated") != "automated":
         raise ValueError(f"scenario {scenario!r} is treated by a simulated person ({how['mode']}), not a policy")
-    w = make_world(scenario, seed, fidelity)
+    w = make_world(scenario, seed, fidelity, sim_overrides)
     vis = _Vision()
     recent: deque = deque(maxlen=64)
     w.set_enabled(True)

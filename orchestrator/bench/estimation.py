@@ -35,7 +35,8 @@ def _tangential(d, n) -> np.ndarray:
 
 
 def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realistic", calibration: str = "quick",
-             probe: int = 24, settle_ticks: int = 120, algorithm: str = "micron") -> dict:
+             probe: int = 24, settle_ticks: int = 120, algorithm: str = "micron",
+             sim_overrides: dict | None = None) -> dict:
     from scipy.spatial.transform import Rotation
 
     from hardware_sim.envs import rig as rig_mod
@@ -46,7 +47,8 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
 
     cpu0 = time.process_time()
     prep = rig_mod.prepare(scenario, seed, fidelity, calibration if algorithm == "micron"
-                           else {**rig_mod.session_config(calibration), "algorithm": algorithm})
+                           else {**rig_mod.session_config(calibration), "algorithm": algorithm},
+                           sim_overrides=sim_overrides)
     k = prep.knowledge
     w = prep.world
     truth = w.truth()
@@ -106,6 +108,7 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
     rec = k.reports.get("reconstruction", {})
     out = {
         "scenario": scenario, "seed": seed, "fidelity": fidelity, "calibration": calibration, "algorithm": algorithm,
+        "sim": sim_overrides or {},
         "offset_err_mm": (k.tip_offset_mm - true_off).tolist(),
         "offset_err_um": float(np.linalg.norm(k.tip_offset_mm - true_off) * 1e3),
         "beam_axis_err_deg": _angle_deg(est_axis, true_axis),
@@ -124,9 +127,32 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
     return out
 
 
+def parse_sim_overrides(items) -> dict:
+    """`--sim a.b.c=VALUE ...` as the nested dict merged into the scenario's `sim:` (VALUE read as YAML)."""
+    import yaml
+    out: dict = {}
+    for item in items or ():
+        key, eq, value = str(item).partition("=")
+        parts = key.strip().split(".")
+        if not eq or not all(parts):
+            raise ValueError(f"--sim {item!r}: expected KEY.PATH=VALUE, e.g. realism.cockle.amplitude_um=10")
+        node = out
+        for k in parts[:-1]:
+            node = node.setdefault(k, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"--sim {item!r}: {k!r} is given both a value and sub-keys")
+        node[parts[-1]] = yaml.safe_load(value)
+    return out
+
+
+def _flat(d: dict, prefix: str = "") -> list[str]:
+    return [x for k, v in d.items() for x in (_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [f"{prefix}{k}={v}"])]
+
+
 def row_text(r: dict) -> str:
     f = lambda v: "  -  " if v is None else f"{v:6.1f}"  # noqa: E731
-    return (f"{r['fidelity']:<32} {r.get('algorithm', 'micron'):<6} seed {r['seed']:2d}  offset {r['offset_err_um']:6.1f} um  "
+    label = " ".join([r["fidelity"]] + _flat(r.get("sim") or {}))
+    return (f"{label:<32} {r.get('algorithm', 'micron'):<6} seed {r['seed']:2d}  offset {r['offset_err_um']:6.1f} um  "
             f"axis {r['beam_axis_err_deg']:.2f} deg  plane {r['plane_tilt_err_deg']:.2f} deg "
             f"(height {r['height_mean_um']:+6.1f} um)  tip {f(r['tip_um']['mean'])}  geo {f(r['geo_um']['mean'])}  "
             f"vision {f(r['vision_um']['mean'])} um (max {f(r['vision_um']['max'])})  "
@@ -151,18 +177,22 @@ def add_args(p) -> None:
     p.add_argument("--probe", type=int, default=24, help="validation frames after the plan")
     p.add_argument("--algorithm", nargs="+", default=["micron"], choices=("micron", "paper"),
                    help="the pipelines whose calibration and plane to evaluate (docs/paper-baseline.md)")
+    p.add_argument("--sim", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="world parameters under the scenario's sim: for every row, e.g. "
+                        "realism.asap_field_error.amplitude_um=5 (the bench varies the world; the software never sees it)")
     p.add_argument("--json", default=None)
 
 
 def run(a) -> int:
     import json
     lo, _, hi = a.seeds.partition("-")
+    overrides = parse_sim_overrides(a.sim)
     rows = []
     for fid in a.fidelity:
         fid = spec(fid)
         for s in range(int(lo), int(hi or lo) + 1):
             for algorithm in a.algorithm:
-                r = evaluate(a.scenario, s, fid, a.calibration, a.probe, algorithm=algorithm)
+                r = evaluate(a.scenario, s, fid, a.calibration, a.probe, algorithm=algorithm, sim_overrides=overrides)
                 rows.append(r)
                 print(row_text(r), flush=True)
     if a.json:
