@@ -10,7 +10,12 @@ probe through the plan's RCM) compares, on each frame:
 - geo_um: the beam spot the controller predicts from the pose (the ray along its beam direction
   meeting its plane), against the true hit, along the surface;
 - vision_um: the beam triangulated from the detections with the final matrices, against the true hit;
-- height_um: the true hit's height over the software's plane (the plane's error where it is used).
+- height_um: the true hit's height over the software's plane (the plane's error where it is used);
+- cal_um, cal_shift_um: the same detections triangulated with the final matrices and with the true
+  cameras, along the surface: the calibration's own error, without the detector's. Its median vector
+  is the shift the plan and the servo share, so every burn lands about that far from its target
+  (docs/fidelity.md, "The calibration's shift"). vision_um's mean also counts frames the platform has
+  not settled on, where the beam is found where it was a few ms before.
 
 One row per fidelity spec (`realistic`, `ideal`, `realistic-<effect>` ...) and seed: it says which
 effect costs what, in seconds instead of a session's minutes.
@@ -64,7 +69,7 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
     vision = FramePipeline()
     vision.set_calibration(k.M_left, k.M_right, k.tip_offset_mm)
     rng = np.random.default_rng(10_000 + seed)
-    rows = {"tip_um": [], "geo_um": [], "vision_um": [], "height_um": [], "geo_vec": [], "vision_vec": []}
+    rows = {"tip_um": [], "geo_um": [], "vision_um": [], "height_um": [], "geo_vec": [], "vision_vec": [], "cal_vec": []}
     plane = (n_est, k.plane_point_mm)
     rcm = k.rcm_mm
     for _ in range(probe):
@@ -98,6 +103,10 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
             vt = _tangential(v - hit, n_true)[0]
             rows["vision_um"].append(np.linalg.norm(vt) * 1e3)
             rows["vision_vec"].append(vt * 1e3)
+            # the same detections through the true cameras: what is left is the calibration's own error
+            # at this spot, free of the detector's (a frame still moving, a beam found off its spot)
+            v_true = triangulate(t.M_left, t.M_right, res.beam_left_px[None], res.beam_right_px[None])[0]
+            rows["cal_vec"].append(_tangential(v - v_true, n_true)[0] * 1e3)
         rows["height_um"].append(float((hit - k.plane_point_mm) @ n_est) * 1e3)
 
     def stats(x):
@@ -121,6 +130,10 @@ def evaluate(scenario: str = "clamped", seed: int = 1, fidelity: str = "realisti
         "tip_um": stats(rows["tip_um"]), "geo_um": stats(rows["geo_um"]), "vision_um": stats(rows["vision_um"]),
         "height_um": stats(np.abs(rows["height_um"])), "height_mean_um": float(np.mean(rows["height_um"])),
         "vision_bias_um": np.mean(rows["vision_vec"], axis=0).tolist() if rows["vision_vec"] else None,
+        # the calibration's tangential error at the beam's spots on the surface: its median vector (the
+        # shift the plan and the servo share, which lands every burn that far off) and its mean size
+        "cal_shift_um": np.median(rows["cal_vec"], axis=0).tolist() if rows["cal_vec"] else None,
+        "cal_um": stats(np.linalg.norm(rows["cal_vec"], axis=1)) if rows["cal_vec"] else stats([]),
         "geo_bias_um": np.mean(rows["geo_vec"], axis=0).tolist() if rows["geo_vec"] else None,
         "frames": len(rows["tip_um"]), "cpu_s": time.process_time() - cpu0,
     }
@@ -145,6 +158,10 @@ def parse_sim_overrides(items) -> dict:
     return out
 
 
+def _norm(v) -> float | None:
+    return None if v is None else float(np.linalg.norm(v))
+
+
 def _flat(d: dict, prefix: str = "") -> list[str]:
     return [x for k, v in d.items() for x in (_flat(v, f"{prefix}{k}.") if isinstance(v, dict) else [f"{prefix}{k}={v}"])]
 
@@ -156,6 +173,7 @@ def row_text(r: dict) -> str:
             f"axis {r['beam_axis_err_deg']:.2f} deg  plane {r['plane_tilt_err_deg']:.2f} deg "
             f"(height {r['height_mean_um']:+6.1f} um)  tip {f(r['tip_um']['mean'])}  geo {f(r['geo_um']['mean'])}  "
             f"vision {f(r['vision_um']['mean'])} um (max {f(r['vision_um']['max'])})  "
+            f"calibration {f((r.get('cal_um') or {}).get('mean'))} um (shift {f(_norm(r.get('cal_shift_um')))})  "
             f"cal {r['cal_inliers']} px {r['reprojection_px']}  cpu {r['cpu_s']:.0f} s")
 
 
