@@ -20,9 +20,10 @@ from protocol import messages as m
 from services.recorder import reading
 
 
-def beam_errors_um(path: str | Path) -> dict[str, np.ndarray]:
+def beam_errors_um(path: str | Path, vectors: bool = False) -> dict[str, np.ndarray]:
     """{"sweep": errors, "treatment": errors} in micrometres, one per valid calibrated frame pair.
-    Sweep: from the first calibration to the first surface; treatment: after the first surface."""
+    Sweep: from the first calibration to the first surface; treatment: after the first surface.
+    With `vectors`, each error is its (x, y, z) vector (vision minus truth, ASAP frame) instead."""
     want = {"vision/result": m.VisionResult, "sim/truth/state": m.SimTruth,
             "vision/calibration": m.Calibration, "vision/surface": m.Surface}
     results, truths, cal_ns, surf_ns = [], {}, [], []
@@ -46,12 +47,13 @@ def beam_errors_um(path: str | Path) -> dict[str, np.ndarray]:
     # the first calibration is the scan's; the first surface comes with the refined matrices
     # (published just before it); both may be republished later
     sweep_from, first_surf = min(cal_ns), min(surf_ns)
-    out: dict[str, list[float]] = {"sweep": [], "treatment": []}
+    out: dict[str, list] = {"sweep": [], "treatment": []}
     for t_ns, v in results:
         truth = truths.get(v.stamp_ns)
         if truth is None or not (v.beam_valid and v.calibrated):
             continue
-        err = float(np.linalg.norm(v.beam_mm - truth.beam_mm) * 1e3)
+        d = (np.asarray(v.beam_mm, float) - np.asarray(truth.beam_mm, float)) * 1e3
+        err = d if vectors else float(np.linalg.norm(d))
         if sweep_from < t_ns < first_surf:
             out["sweep"].append(err)
         elif t_ns > first_surf:
@@ -65,8 +67,11 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     for run in args.runs:
         path = run / "session.mcap" if run.is_dir() else run
-        errs = beam_errors_um(path)
-        parts = [f"{k} {np.sqrt(np.mean(e ** 2)):.1f} um rms over {e.size}" if e.size else f"{k}: no frames"
+        errs = beam_errors_um(path, vectors=True)
+        # the median vector is the calibration's shift, which every burn inherits; the rms also counts
+        # frames taken while the beam moved (a frame shows the scene a few ms before its stamp)
+        parts = [f"{k} {np.sqrt(np.mean(np.sum(e ** 2, axis=1))):.1f} um rms over {len(e)}, median "
+                 f"({', '.join(f'{c:+.0f}' for c in np.median(e, axis=0))}) um" if len(e) else f"{k}: no frames"
                  for k, e in errs.items()]
         print(f"{run}: beam 3D vs truth: " + "; ".join(parts))
     return 0
