@@ -140,7 +140,9 @@ class SimDriver(Driver):
     def postop(self, request_id: int) -> m.SimPostop:
         img, mp = self.world.postop_image()
         photo = self.world.postop_photo()
+        burn_ids, burn_px = self.world.postop_burns_px()
         return m.SimPostop(request_id=request_id, width_px=int(img.shape[1]), height_px=int(img.shape[0]),
                            data=np.ascontiguousarray(img).tobytes(), origin_mm=np.asarray(mp.origin_uv_mm, float),
                            mm_per_px=float(mp.mm_per_px), photo_width_px=int(photo.shape[1]),
-                           photo_height_px=int(photo.shape[0]), photo_data=np.ascontiguousarray(photo).tobytes())
+                           photo_height_px=int(photo.shape[0]), photo_data=np.ascontiguousarray(photo).tobytes(),
+                           photo_burn_ids=burn_ids, photo_burn_px=burn_px)

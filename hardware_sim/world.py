@@ -36,7 +36,7 @@ from .hand import BLOCK_TICKS, HandMotion, ManualOperator
 from .laser import Burn, Laser, LaserEvent
 from .manipulator import Manipulator, StewartManipulator
 from .params import SimParams, load_scenario, sim_params
-from .render import FrameState, PostopMapping, Renderer
+from .render import FrameState, PostopMapping, Renderer, distort_points
 from .texture import make_texture
 from .tool import Tool
 
@@ -410,6 +410,22 @@ class World:
         probe withdrawn and the aiming beam off (bgr8, distortion and noise as any frame)."""
         st = FrameState(self.frame_index + 1, self.eye.pose(self.t_s), self._tip, self._dir, None, False, ())
         return self.renderer.render_camera(0, st, with_tool=False)
+
+    def postop_burns_px(self) -> tuple[list[int], np.ndarray]:
+        """Where the post-operative photograph shows each burn's true centre: its burn ids and (N, 2)
+        left-camera pixels (the eye as it is now; lens distortion as the photograph has it). Scoring
+        reads the target error from them the way it reads it from the photograph, without the detector."""
+        pose = self.eye.pose(self.t_s)
+        burns = self.laser.burns
+        if not burns:
+            return [], np.zeros((0, 2))
+        X = np.array([pose.to_world(b.center_eye_mm) for b in burns])
+        cam = self.cameras[0]
+        uv = cam.project(X)
+        dist = self.params.realism.distortion
+        if dist.enabled:
+            uv = distort_points(cam, dist, 0, uv)
+        return [int(b.burn_id) for b in burns], np.asarray(uv, float).reshape(-1, 2)
 
     def postop_image(self, half_extent_mm: float = 4.0, mm_per_px: float | None = None,
                      centre_uv_mm=None) -> tuple[np.ndarray, PostopMapping]:

@@ -57,6 +57,11 @@ class SimPostop(Message):
     photo_height_px: int = F("int", 0, unit="px")
     photo_data: bytes = F("bytes", b"", doc="the left camera's photograph of the surface, probe withdrawn: bgr8 "
                                            "rows, not registered to anything (scoring registers it)")
+    photo_burn_ids: list = F("list", [], item=F("int").metadata["spec"], doc="the burns photo_burn_px shows")
+    photo_burn_px: np.ndarray | None = F("array", None, shape=(None, 2), dtype="float64", optional=True, unit="px",
+                                         doc="where the photograph shows each burn's true centre (left camera, "
+                                             "distorted as the photograph): the photograph's error without the "
+                                             "burn detector's")
 
 
 @dataclass

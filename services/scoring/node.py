@@ -21,10 +21,11 @@ import zenoh
 import protocol
 from protocol import messages as m
 from protocol.codec import DecodeError
+from protocol.summary import summarize
 from services.node import Node, serve
 from services.recorder.service import Recorder
 from services.scoring import core
-from services.scoring.photo import score_photo
+from services.scoring.photo import score_photo, view_errors_um
 
 TRUTH_FILE = "truth.mcap"
 
@@ -45,6 +46,7 @@ class ScoringNode:
         self.truth: deque = deque(maxlen=120)   # (stamp_ns, eye_T) at recent triggers
         self.plan: m.Plan | None = None
         self.session = core.SessionScore()
+        self.burn_of_target: dict[int, int] = {}
         self.out_dir = ""
         self.requested = -1
         # truth goes into a file only inside the orchestrator's folder of a session, never elsewhere
@@ -96,11 +98,13 @@ class ScoringNode:
         targets_mm = np.array([t.p_mm for t in plan.targets]).reshape(-1, 3)
         self.session = core.SessionScore(plan.plan_id, [t.target_id for t in plan.targets], targets_mm,
                                          self.eye_T_at(plan.stamp_ns), [t.uv_mm for t in plan.targets])
+        self.burn_of_target = {}    # target id -> the burn scored for it (the photograph's truth)
         self.publish()
 
     def on_burn(self, burn: m.SimBurn) -> None:
         if self.plan is not None and self.session.add_burn(burn.target_id, burn.center_mm, burn.center_eye_mm,
                                                            burn.normal_eye):
+            self.burn_of_target[int(burn.target_id)] = int(burn.burn_id)
             self.publish()
 
     def on_state(self, st: m.SessionState) -> None:
@@ -134,8 +138,17 @@ class ScoringNode:
         res = score_photo(photo, self.calibration.M_left, s.point_mm, s.axis_u, s.axis_v, targets,
                           Path(self.out_dir) / "postop-photo.png" if self.out_dir else None)
         errors = [None if not np.isfinite(e) else float(e) for e in res.errors_um]
-        return {**res.summary.as_dict(), "errors_um": errors, "calibration_id": self.calibration.calibration_id,
-                "surface_id": s.surface_id}
+        out = {**res.summary.as_dict(), "errors_um": errors, "calibration_id": self.calibration.calibration_id,
+               "surface_id": s.surface_id}
+        if img.photo_burn_px is not None and len(img.photo_burn_ids) == len(img.photo_burn_px):
+            # the same measure at the burns' true centres: the photograph's error without the detector
+            px_of = dict(zip(img.photo_burn_ids, np.asarray(img.photo_burn_px, float)))
+            px = np.array([px_of.get(self.burn_of_target.get(t.target_id, -1), (np.nan, np.nan))
+                           for t in self.plan.targets]).reshape(-1, 2)
+            true_err = view_errors_um(px, self.calibration.M_left, s.point_mm, s.axis_u, s.axis_v, targets)
+            out["true_centres"] = {**summarize(true_err).as_dict(),
+                                   "errors_um": [None if not np.isfinite(e) else float(e) for e in true_err]}
+        return out
 
     def publish(self, postop_png: str = "") -> None:
         s = self.session

@@ -48,3 +48,18 @@ def score_photo(photo_bgr: np.ndarray, M_left: np.ndarray, point_mm: np.ndarray,
                                      origin_px=((centre[0] - lo[0]) / mm_per_px, (hi[1] - centre[1]) / mm_per_px),
                                      v_up=True)
     return img_score.score_image(rect, t_uv - centre, mapping, annotate_path=annotate_path)
+
+
+def view_errors_um(burn_px: np.ndarray, M_left: np.ndarray, point_mm: np.ndarray, axis_u: np.ndarray,
+                   axis_v: np.ndarray, targets_mm: np.ndarray) -> np.ndarray:
+    """Each target's error as the photograph shows it, from where the burn's true centre is in it
+    (`burn_px`, one row per target, NaN where none): the same mapping onto the software's plane as
+    `score_photo`, without the burn detector. This is the paper's 2D target-to-burn distance with the
+    targets overlaid through the software's own camera; a shift that the software's frame and its
+    targets share is not in it (the truth error in ASAP mm counts it)."""
+    p0, U, V = (np.asarray(a, float) for a in (point_mm, axis_u, axis_v))
+    t_uv = (np.asarray(targets_mm, float).reshape(-1, 3) - p0) @ np.column_stack([U, V])
+    px = np.asarray(burn_px, float).reshape(-1, 2)
+    h = np.hstack([px, np.ones((len(px), 1))]) @ np.linalg.inv(plane_to_image(M_left, p0, U, V)).T
+    uv = h[:, :2] / h[:, 2:3]
+    return np.linalg.norm(uv - t_uv, axis=1) * 1e3
