@@ -38,7 +38,7 @@ services:
     command: [micron, service, vision]
     doc: beam and tip detection, calibration, surface reconstruction
     publishes: [vision/result, vision/calibration, vision/surface]
-    subscribes: [device/camera/left, device/camera/right, device/asap/pose]
+    subscribes: [device/camera/left, device/camera/right, device/asap/pose, device/laser/event]
     serves: [vision/rpc]
     liveliness: [lockstep/vision]
   - name: tracker

@@ -43,6 +43,18 @@ def test_short_session_end_to_end_is_deterministic(tmp_path):
     truth = reading.counts(out / "truth.mcap")
     assert set(truth) == {f"micron/rig0/sim/truth/{k}" for k in ("state", "burn", "postop")}, truth
     assert truth["micron/rig0/sim/truth/burn"] == 4 and truth["micron/rig0/sim/truth/state"] > 100, truth
+    # vision found the burns in the live frames after their pulses, where the simulator made them (the
+    # last two pulses end within ~80 ms of the treatment, and its frames with it)
+    import numpy as np
+
+    import protocol
+    from protocol import messages as m
+    made = {protocol.decode(r.data, m.SimBurn, r.topic).target_id: protocol.decode(r.data, m.SimBurn, r.topic).center_mm
+            for r in reading.run_messages(out, topics=lambda t: t.endswith("sim/truth/burn"))}
+    seen = [b for r in reading.run_messages(out, topics=lambda t: t.endswith("vision/result"))
+            for b in protocol.decode(r.data, m.VisionResult, r.topic).burns]
+    assert len(seen) >= 2 and all(np.linalg.norm(b.burn_mm - made[b.target_id]) < 0.06 for b in seen), seen
+    assert result["photo_summary"]["true_centres"]["burnt"] == 4
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["reprojection_after_px"] < cal["reprojection_before_px"]
     # lockstep: the same seed gives the same session, bit for bit

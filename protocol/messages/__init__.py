@@ -10,7 +10,7 @@ from protocol.messages.vocab import (ALGORITHMS, BEAM_REASONS, DEVICE_REFUSAL_RE
                                      MAX_THRESHOLD_UM, PHASES, REFUSAL_REASONS)
 from protocol.messages.device import (AsapPose, CameraFrame, LaserEvent, DeviceStatus, Goal, LaserFire,
                                       DeviceEnable, ArmRequest, SessionPermit, OperatorTargets, SimReset)
-from protocol.messages.perception import (VisionResult, Calibration, Surface, VisionRequest, VisionReply,
+from protocol.messages.perception import (BurnSeen, VisionResult, Calibration, Surface, VisionRequest, VisionReply,
                                           TrackerPose)
 from protocol.messages.control import Waypoint, Zone, DevicePlan, ControllerProgram, ControllerState
 from protocol.messages.session import (SessionCommand, start_problem, Target, Plan, SessionState,

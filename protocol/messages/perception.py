@@ -13,6 +13,18 @@ from protocol.messages.vocab import ALGORITHMS, BEAM_REASONS
 # ---------------------------------------------------------------- vision
 
 @dataclass
+class BurnSeen(Message):
+    """A burn vision found in the live images after its pulse, beside where the aiming beam was."""
+    SCHEMA = "micron.BurnSeen"
+    target_id: int = F("int", doc="the laser event's target")
+    burn_id: int = F("int", doc="the laser event's burn counter")
+    shot_stamp_ns: int = F("int", unit="ns", doc="the laser event's stamp (the pulse's start)")
+    burn_mm: np.ndarray = A((3,), unit="mm", doc="the burn's centre, triangulated with the current calibration")
+    left_px: np.ndarray = A((2,), unit="px", doc="its centre in the left image")
+    right_px: np.ndarray = A((2,), unit="px")
+
+
+@dataclass
 class VisionResult(Message):
     """Beam and tip found in one frame pair, triangulated with the current calibration."""
     SCHEMA = "micron.VisionResult"
@@ -29,6 +41,8 @@ class VisionResult(Message):
     tip_mm: np.ndarray = A((3,), unit="mm", doc="triangulated tip, ASAP frame")
     calibrated: bool = F("bool", doc="false: no calibration yet, the 3D fields are zeros")
     processing_ns: int = F("int", unit="ns", doc="time the processing took (wall clock)")
+    burns: list = F("list", [], item=F("msg", msg=BurnSeen).metadata["spec"],
+                    doc="burns first seen in this frame pair (services/vision/burns.py)")
 
 
 @dataclass

@@ -18,7 +18,9 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from protocol import messages as m
+from services.geometry.camera import triangulate
 from services.node import Node, serve
+from services.vision.burns import BurnWatch
 from services.vision.pipeline import (POSE_MEAN_HALF_NS, FramePairs, FramePipeline, VisionHistory, failed_pair,
                                       mean_pose)
 
@@ -44,6 +46,9 @@ class VisionNode:
         node.subscribe("device/camera/left", lambda f: self.on_frame(f, "left"))
         node.subscribe("device/camera/right", lambda f: self.on_frame(f, "right"))
         node.subscribe("device/asap/pose", self.on_pose)
+        self.burns = BurnWatch()          # shots whose burn is still to be found in the frames
+        self.shots: deque = deque()       # laser events not yet located in the frames
+        node.subscribe("device/laser/event", self.on_laser_event)
         node.queryable("vision/rpc", self.on_request)
         node.liveliness_token("lockstep/vision")
         if calibration_file:
@@ -63,8 +68,44 @@ class VisionNode:
         while self.waiting and self.waiting[0][0].stamp_ns <= pose.stamp_ns:
             self.process(*self.waiting.popleft())
 
+    def on_laser_event(self, ev: m.LaserEvent) -> None:
+        """A pulse: its burn is looked for once a frame after it is processed (burns_seen)."""
+        if ev.fired:
+            self.shots.append(ev)
+
+    def _locate_shots(self, stamp_ns: int) -> None:
+        """Each pulse before this frame, where the aiming beam was at the last valid frame before it. Done
+        by stamps once the frames up to the pulse are all in the history, so how late its event arrived
+        does not change where its burn is looked for (one seed, one session)."""
+        while self.shots and self.shots[0].stamp_ns < stamp_ns:
+            ev = self.shots.popleft()
+            at = next(((r.beam_left_px, r.beam_right_px) for s, r, _ in reversed(self.history.items)
+                       if s <= ev.stamp_ns and r.beam_valid), None)
+            if at is None:
+                self.node.stats["burns_unlocated"] = self.node.stats.get("burns_unlocated", 0) + 1
+            else:
+                self.burns.shot(ev.target_id, ev.burn_id, ev.stamp_ns, ev.pulse_ns, *at)
+
+    def burns_seen(self, stamp_ns: int, left: m.CameraFrame, right: m.CameraFrame, res) -> list:
+        self._locate_shots(stamp_ns)
+        if not self.burns.pending or not self.pipeline.calibrated:
+            return []
+        grey = [cv2.cvtColor(f.image(), cv2.COLOR_BGR2GRAY) for f in (left, right)]
+        given_up = self.burns.given_up
+        out = []
+        for shot, pl, pr in self.burns.look(stamp_ns, grey[0], grey[1], res.beam_left_px, res.beam_right_px):
+            X = triangulate(self.pipeline.M_left, self.pipeline.M_right, pl, pr)[0]
+            out.append(m.BurnSeen(target_id=shot.target_id, burn_id=shot.burn_id, shot_stamp_ns=shot.stamp_ns,
+                                  burn_mm=X, left_px=pl, right_px=pr))
+        self.node.stats["burns_seen"] = self.node.stats.get("burns_seen", 0) + len(out)
+        if self.burns.given_up > given_up:
+            self.node.stats["burns_not_seen"] = self.burns.given_up
+        return out
+
     def reset(self) -> None:
         """The device clock went back (a simulator reset): the old run's samples are not this run's."""
+        self.burns.clear()
+        self.shots.clear()
         self.history = VisionHistory()
         self.waiting.clear()
         self.awaiting_mean.clear()
@@ -105,6 +146,12 @@ class VisionNode:
         elapsed = time.perf_counter_ns() - t0
         self.history.add(left.stamp_ns, res, self.pose_at(left.stamp_ns))
         self.awaiting_mean.append(left.stamp_ns)
+        try:
+            burns = self.burns_seen(left.stamp_ns, left, right, res)
+        except Exception as exc:      # a burn not found is a burn not learnt from: never the frame's result
+            self.node.stats["burn_errors"] = self.node.stats.get("burn_errors", 0) + 1
+            self.node.last_error = f"frame {left.seq}: burns: {type(exc).__name__}: {exc}"
+            burns = []
         z2, z3 = np.zeros(2), np.zeros(3)
         self.node.publish("vision/result", m.VisionResult(
             stamp_ns=left.stamp_ns, seq=left.seq,
@@ -115,7 +162,7 @@ class VisionNode:
             tip_left_px=res.tip_left_px if res.tip_left_px is not None else z2,
             tip_right_px=res.tip_right_px if res.tip_right_px is not None else z2,
             tip_valid=res.tip_valid, tip_mm=res.tip_mm if res.tip_mm is not None else z3,
-            calibrated=self.pipeline.calibrated, processing_ns=elapsed))
+            calibrated=self.pipeline.calibrated, processing_ns=elapsed, burns=burns))
         self.node.stats["frames"] = self.node.stats.get("frames", 0) + 1
         self.node.stats["last_processing_ms"] = elapsed / 1e6
 
