@@ -21,6 +21,14 @@ DEFAULT_CONFIG: dict = {
     "manual_rate_hz": 1.0,  # manual repetition rate when a Treat program gives none (paper: 0.5, 1.0)
     "vision_stale_after_s": 0.0668,  # two frame periods of 33.4 ms (interlock: vision_stale)
     "beam_visible_max_age_s": 0.1,  # servo on the beam only if a valid frame is this recent, else eq. 12
+    "learn_burn_offset": True,  # aim the beam beside each target by what the burns so far showed: the burn
+    #                            vision saw (VisionResult.burns) minus the beam estimate over its pulse, their
+    #                            mean shrunk toward zero by one burn's weight (the treatment beam runs beside the
+    #                            aiming beam by an amount nothing else measures; docs/fidelity.md)
+    "burn_offset_max_mm": 0.15,  # a burn seen further than this from its pulse's beam is not taken (counted)
+    "confirm_with_motion": True,  # a frame confirms a shot only if its measured error plus how far the poses say
+    #                              the beam has moved since it is under the threshold (a beam that moved on since
+    #                              the frame was seen is not where the frame saw it)
     "ask_period_s": 0.0334,  # a refused interlock ask is repeated (and counted) at most once a frame
     "laser_event_timeout_s": 0.5,  # no laser event this long after a fire: fault, program aborted
     "tracker_stale_after_s": 0.1,  # a tracker silent this long counts as unhealthy (3 frames)
@@ -51,6 +59,6 @@ DEFAULT_CONFIG: dict = {
 # controller.yaml's `algorithms:` may add to or change these.
 ALGORITHMS: dict[str, dict] = {
     "micron": {},
-    "paper": {"pd_base": "tip", "kz": 1.0, "kp": 0.02, "kd": 0.0, "beam_estimate": "vision",
+    "paper": {"pd_base": "tip", "kz": 1.0, "kp": 0.02, "kd": 0.0, "beam_estimate": "vision", "learn_burn_offset": False, "confirm_with_motion": False,
               "depth_axis": "target", "vision_kf_q_mm2_per_s3": 1.0},
 }

@@ -26,6 +26,7 @@ from __future__ import annotations
 import numpy as np
 
 from . import interlock as il
+from .burn_offset import BurnOffset
 from .config import ALGORITHMS, DEFAULT_CONFIG
 from .inputs import Inputs
 from .outputs import BurnRecord, ControllerState, FireRequest, GoalCommand, TickOutput
@@ -100,6 +101,7 @@ class Controller:
         self._hold_until_ns: int | None = None
         self._err_um: float | None = None
         self._meas_err_um: float | None = None
+        self.burn_offset = BurnOffset(self.config["burn_offset_max_mm"])   # treatment vs aiming beam
 
     @property
     def estimator(self):
@@ -200,6 +202,7 @@ class Controller:
         if isinstance(program, Treat):
             self._burnt = set()
             self.burns = []
+            self.burn_offset = BurnOffset(self.config["burn_offset_max_mm"])
             self._trigger = Trigger(program.threshold_um, program.mode, program.rate_hz,
                                     ask_period_ns=int(self.config["ask_period_s"] * 1e9))
             self._trigger.start(stamp_ns)
@@ -257,6 +260,12 @@ class Controller:
         """One vision result, stamped with its frame. Older-than-latest results are dropped."""
         self.inputs.on_vision(frame_stamp_ns, beam_valid, beam_mm, beam_reason, tip_mm_or_None)
 
+    def on_burn_seen(self, target_id: int, burn_mm) -> bool:
+        """A burn vision found after its pulse (burn_offset.py); True if it was learnt from."""
+        if not self.config["learn_burn_offset"]:
+            return False
+        return self.burn_offset.on_burn_seen(target_id, burn_mm, self.inputs.plan_plane)
+
     def on_tracker(self, stamp_ns: int, T_4x4, healthy: bool) -> None:
         """The eye's rigid transform since the plan. A malformed transform counts as unhealthy."""
         self.inputs.on_tracker(stamp_ns, T_4x4, healthy)
@@ -292,6 +301,7 @@ class Controller:
                                          int(stamp_ns), pend["err_um"], pend["meas_um"]))
             self._pending = None
             self._hold_until_ns = int(stamp_ns) + int(pulse_ns)
+            self.burn_offset.pulse(target_id, int(stamp_ns), int(stamp_ns) + int(pulse_ns))
             self._advance(int(stamp_ns))
         elif pend is None and self._idx is not None and target_id == p.target_ids[self._idx]:
             self.unexpected_laser_events += 1  # burnt without our fire command: don't fire on it again
@@ -329,6 +339,8 @@ class Controller:
         if got is None:
             return TickOutput(None, None)
         tip, est, plane = got
+        if est is not None and self.config["learn_burn_offset"]:
+            self.burn_offset.on_estimate(stamp_ns, est)
 
         prog = self._program
         if prog is None:
@@ -382,6 +394,8 @@ class Controller:
             return self._hold_goal(stamp_ns, "firing", prog.rcm_mm)  # the pulse is still on
 
         target = self._moved(prog.targets_mm[self._idx : self._idx + 1])[0]
+        if self.config["learn_burn_offset"]:
+            target = target - self.burn_offset.offset_mm   # aim the aiming beam so the treatment beam hits
         rcm = prog.rcm_mm
         calibrated = self.estimator.calibrated and est is not None
         self._err_um = float(np.linalg.norm(plane.in_plane(target - est)) * 1e3) if calibrated else None
@@ -389,7 +403,8 @@ class Controller:
         frame = None
         if self.inputs.valid_frame is not None and calibrated:
             self._meas_err_um = float(np.linalg.norm(plane.in_plane(target - self.inputs.valid_frame[1])) * 1e3)
-            frame = FrameCheck(self.inputs.valid_frame[0], self._meas_err_um)
+            moved_mm = self.inputs.moved_since_frame_mm(stamp_ns, plane.normal) if self.config["confirm_with_motion"] else 0
+            frame = FrameCheck(self.inputs.valid_frame[0], self._meas_err_um + moved_mm * 1e3)
 
         goal, mode = self._treat_goal(target, rcm, tip, est, plane, prog.d_lim_mm, stamp_ns)
 
@@ -446,13 +461,9 @@ class Controller:
             zones = tuple((tuple(float(v) for v in c), r) for c, (_, r) in zip(centres, prog.avoidance_zones))
         plane = self._plane()
         return il.FireConditions(
-            stamp_ns=stamp_ns,
-            vision_frame_stamp_ns=self.inputs.frame_stamp,
-            beam_valid=self.inputs.frame_valid,
+            stamp_ns=stamp_ns, vision_frame_stamp_ns=self.inputs.frame_stamp, beam_valid=self.inputs.frame_valid,
             beam_mm=None if est is None else tuple(float(v) for v in est),
-            d_tip_mm=self.inputs.d_tip,
-            d_lim_mm=prog.d_lim_mm,
-            depth_tolerance_mm=float(cfg["depth_tolerance_mm"]),
+            d_tip_mm=self.inputs.d_tip, d_lim_mm=prog.d_lim_mm, depth_tolerance_mm=float(cfg["depth_tolerance_mm"]),
             tracking=prog.tracking,
             tracker_healthy=self._tracker_ok(stamp_ns),
             target_id=prog.target_ids[self._idx],
@@ -460,10 +471,8 @@ class Controller:
             burnt_target_ids=tuple(sorted(self._burnt)),
             avoidance_zones=zones,
             plane_normal=None if plane is None else tuple(float(v) for v in plane.normal),
-            phase=self._phase,
-            operator_enable=self._operator_enable,
-            vision_stale_after_ns=int(round(cfg["vision_stale_after_s"] * 1e9)),
-        )
+            phase=self._phase, operator_enable=self._operator_enable,
+            vision_stale_after_ns=int(round(cfg["vision_stale_after_s"] * 1e9)))
 
     # --- publishing ---------------------------------------------------------------------------
     def state(self) -> ControllerState:
@@ -473,27 +482,19 @@ class Controller:
         trig = self._trigger
         bias = self.estimator.bias_mm(self.inputs.now) if self.estimator.calibrated else None
         return ControllerState(
-            stamp_ns=self.inputs.now,
-            program=name,
-            program_done=self._done,
-            progress=self.progress,
-            fault=self._fault,
-            goal_mode=self._goal_mode,
+            stamp_ns=self.inputs.now, program=name, program_done=self._done, progress=self.progress,
+            fault=self._fault, goal_mode=self._goal_mode,
             target_index=self._idx if treat and not self._done else None,
             target_id=p.target_ids[self._idx] if treat and not self._done and self._idx is not None else None,
             beam_error_um=self._err_um if treat else None,
             measured_error_um=self._meas_err_um if treat else None,
-            d_tip_mm=self.inputs.d_tip,
-            armed=bool(trig is not None and trig.armed),
+            d_tip_mm=self.inputs.d_tip, armed=bool(trig is not None and trig.armed),
             trigger_state=None if trig is None else trig.state,
             beam_visible=self.inputs.now is not None and self._beam_visible(self.inputs.now),
             bias_um=None if bias is None else float(np.linalg.norm(bias) * 1e3),
             bias_sigma_um=None if bias is None else self.estimator.bias_sigma_mm() * 1e3,
-            refusal_counts=dict(self.interlock.counts),
-            disarm_count=0 if trig is None else trig.disarm_count,
+            refusal_counts=dict(self.interlock.counts), disarm_count=0 if trig is None else trig.disarm_count,
             burns_done=len(self._burnt & set(p.target_ids)) if treat else 0,
             burns_planned=len(p.target_ids) if treat else 0,
-            tip_discrepancy_um=self.inputs.tip_discrepancy_um,
-            unexpected_laser_events=self.unexpected_laser_events,
-            device_refusal_counts=dict(self.device_refusal_counts),
-        )
+            tip_discrepancy_um=self.inputs.tip_discrepancy_um, unexpected_laser_events=self.unexpected_laser_events,
+            device_refusal_counts=dict(self.device_refusal_counts))

@@ -100,6 +100,19 @@ class Inputs:
         return (self.frame_valid and self.valid_frame is not None and self.estimator.calibrated
                 and now - self.valid_frame[0] <= self.config["beam_visible_max_age_s"] * 1e9)
 
+    def moved_since_frame_mm(self, stamp_ns: int, normal) -> float:
+        """How far (in-plane, mm) the poses say the beam has moved since the latest valid frame showed it
+        (0 where the estimator keeps no pose history: the paper's vision-only filter)."""
+        est = self.estimator
+        if self.valid_frame is None or not hasattr(est, "geometric_at"):
+            return 0.0
+        then, now = est.geometric_at(self.valid_frame[0] - est.image_lag_ns), est.geometric_at(stamp_ns)
+        if then is None or now is None:
+            return 0.0
+        d = now - then
+        n = np.asarray(normal, float)
+        return float(np.linalg.norm(d - (d @ n) * n))
+
     # --- events -------------------------------------------------------------------------------
     def on_vision(self, frame_stamp_ns: int, beam_valid: bool, beam_mm, beam_reason: str | None = None,
                   tip_mm_or_None=None) -> None:

@@ -306,6 +306,9 @@ class ControllerNode:
             if v is not None:
                 self.core.on_vision(v.stamp_ns, v.beam_valid and v.calibrated, v.beam_mm, v.beam_reason,
                                     v.tip_mm if v.tip_valid and v.calibrated else None)
+                for b in v.burns:       # in the frame's order, so one seed learns the same offsets
+                    if self.core.on_burn_seen(b.target_id, b.burn_mm):
+                        self.node.stats["burns_learnt"] = self.node.stats.get("burns_learnt", 0) + 1
             t = self.tracker.pop(seq, None)
             if t is not None:
                 self.core.on_tracker(t.stamp_ns, t.T_3d, t.healthy)

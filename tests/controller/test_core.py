@@ -344,3 +344,55 @@ def test_pause_holds_a_treatment_and_fires_nothing():
     assert ctrl.state().burns_done == 0 and ctrl.paused
     ctrl.resume(loop.t_ns + 400 * MS)
     assert not ctrl.paused and ctrl.on_pose(loop.t_ns + 401 * MS, p, R).goal.mode != "paused"
+
+
+def test_burns_teach_where_the_treatment_beam_lands_and_the_aim_moves_by_it():
+    from services.controller.burn_offset import BurnOffset
+    plane = Plane.make((0, 0, 1), (0, 0, 0))
+    bo = BurnOffset(max_mm=0.15)
+    assert not bo.on_burn_seen(5, (0.0, 0.0, 0.0), plane)            # no pulse of that target: nothing learnt
+    for k, beam_x in enumerate((1.0, 1.01, 0.99)):                   # the beam over each pulse, burn 30 um +y
+        bo.pulse(k, 1000 * k, 1000 * k + 20)
+        for t in range(1000 * k, 1000 * k + 21):
+            bo.on_estimate(t, np.array([beam_x, 0.0, 0.0]))
+        assert bo.on_burn_seen(k, (beam_x, 0.03, 0.004), plane)      # height is not an offset
+    np.testing.assert_allclose(bo.offset_mm, [0.0, 0.03 * 3 / 4, 0.0], atol=1e-12)   # shrunk by one burn
+    bo.pulse(9, 5000, 5020)
+    bo.on_estimate(5010, np.zeros(3))
+    assert not bo.on_burn_seen(9, (0.3, 0.0, 0.0), plane) and bo.rejected == 1   # a neighbour's burn
+    with pytest.raises(ValueError):
+        bo.pulse(3, 0, 1)
+        bo.on_estimate(0, np.zeros(3))
+        bo.on_burn_seen(3, (np.nan, 0, 0), plane)
+
+    # the controller aims short of the target by what it learnt; off, it does not
+    for learn in (True, False):
+        c, targets = _treat_controller()
+        c.config["learn_burn_offset"] = learn
+        c.burn_offset.offsets = [np.array([0.0, 0.04, 0.0])]
+        goal12, _ = goal_from_target(targets[0], (-6, 0, 20), 3.0)
+        p, R = pose_from_goal(goal12, (-6, 0, 20), c.offset_mm)
+        c.on_pose(0, p, R)
+        beam = c.estimator.estimate_mm
+        c.on_vision(0, True, beam, None, None)
+        c.on_pose(1 * MS, p, R)
+        want = np.linalg.norm((targets[0] - (0, 0.02, 0) if learn else targets[0]) - beam)[..., None]
+        assert c.state().beam_error_um == pytest.approx(float(want[0] * 1e3), abs=0.5)
+
+
+def test_how_far_the_poses_say_the_beam_moved_since_the_frame_that_saw_it():
+    c, targets = _treat_controller()
+    rcm = (-6, 0, 20)
+    goal12, _ = goal_from_target(targets[0], rcm, 3.0)
+    assert c.inputs.moved_since_frame_mm(0, (0, 0, 1)) == 0.0          # no frame yet
+    for t in range(0, 41):
+        p, R = pose_from_goal(np.asarray(goal12) + [0.002 * t, 0, 0], rcm, c.offset_mm)   # 2 mm/s along x
+        c.on_pose(t * MS, p, R)
+        if t == 10:
+            c.on_vision(t * MS, True, c.estimator.geometric_at(t * MS), None, None)
+    moved = c.inputs.moved_since_frame_mm(40 * MS, (0, 0, 1))
+    beam_then, beam_now = c.estimator.geometric_at(10 * MS), c.estimator.geometric_at(40 * MS)
+    assert moved == pytest.approx(np.linalg.norm((beam_now - beam_then)[:2]), rel=1e-9) and 0.05 < moved < 0.08
+    # the paper's vision-only filter keeps no pose history: nothing to add
+    c.set_algorithm("paper")
+    assert c.inputs.moved_since_frame_mm(40 * MS, (0, 0, 1)) == 0.0
