@@ -12,7 +12,7 @@ import numpy as np
 
 from .kalman import BeamEstimator, VisionBeamFilter
 from .programs import vec3
-from .servo import NoIntersection, Plane, beam_from_pose, intersect_probe_with_plane, tip_from_pose
+from .servo import NoIntersection, Plane, beam_from_pose, intersect_probe_with_plane, project_onto_plane, tip_from_pose
 
 
 def _is_rigid(T: np.ndarray) -> bool:
@@ -109,9 +109,7 @@ class Inputs:
         then, now = est.geometric_at(self.valid_frame[0] - est.image_lag_ns), est.geometric_at(stamp_ns)
         if then is None or now is None:
             return 0.0
-        d = now - then
-        n = np.asarray(normal, float)
-        return float(np.linalg.norm(d - (d @ n) * n))
+        return float(np.linalg.norm(project_onto_plane(now - then, normal)))
 
     # --- events -------------------------------------------------------------------------------
     def on_vision(self, frame_stamp_ns: int, beam_valid: bool, beam_mm, beam_reason: str | None = None,

@@ -30,12 +30,17 @@ def plane_to_image(M_left: np.ndarray, point_mm: np.ndarray, axis_u: np.ndarray,
     return np.column_stack([M[:, :3] @ axis_u, M[:, :3] @ axis_v, M @ np.append(point_mm, 1.0)])
 
 
+def _targets_uv(targets_mm, p0: np.ndarray, U: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """The targets' (u, v) mm on the software's plane, about `p0`."""
+    return (np.asarray(targets_mm, float).reshape(-1, 3) - p0) @ np.column_stack([U, V])
+
+
 def score_photo(photo_bgr: np.ndarray, M_left: np.ndarray, point_mm: np.ndarray, axis_u: np.ndarray,
                 axis_v: np.ndarray, targets_mm: np.ndarray, annotate_path: str | Path | None = None,
                 mm_per_px: float = RECTIFIED_MM_PER_PX) -> img_score.ImageScore:
     """Rectify the photograph onto the software's plane and score it against the targets (ASAP mm)."""
     p0, U, V = (np.asarray(a, float) for a in (point_mm, axis_u, axis_v))
-    t_uv = (np.asarray(targets_mm, float).reshape(-1, 3) - p0) @ np.column_stack([U, V])
+    t_uv = _targets_uv(targets_mm, p0, U, V)
     lo, hi = t_uv.min(axis=0) - MARGIN_MM, t_uv.max(axis=0) + MARGIN_MM
     w_px, h_px = (int(math.ceil((hi[i] - lo[i]) / mm_per_px)) + 1 for i in (0, 1))
     # rectified pixel (c, r) is at plane (lo_u + c s, hi_v - r s): v up, as the scanned slide
@@ -58,7 +63,7 @@ def view_errors_um(burn_px: np.ndarray, M_left: np.ndarray, point_mm: np.ndarray
     targets overlaid through the software's own camera; a shift that the software's frame and its
     targets share is not in it (the truth error in ASAP mm counts it)."""
     p0, U, V = (np.asarray(a, float) for a in (point_mm, axis_u, axis_v))
-    t_uv = (np.asarray(targets_mm, float).reshape(-1, 3) - p0) @ np.column_stack([U, V])
+    t_uv = _targets_uv(targets_mm, p0, U, V)
     px = np.asarray(burn_px, float).reshape(-1, 2)
     h = np.hstack([px, np.ones((len(px), 1))]) @ np.linalg.inv(plane_to_image(M_left, p0, U, V)).T
     uv = h[:, :2] / h[:, 2:3]

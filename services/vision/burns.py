@@ -43,19 +43,20 @@ def find_burn_px(grey: np.ndarray, centre_px, known_px=(), half_px: int = SEARCH
     if background <= 0:
         return None, "no surface to see a burn on"
     mask = (crop < DARK_FRACTION * background).astype(np.uint8)
-    n, labels, stats, cents = cv2.connectedComponentsWithStats(mask, connectivity=8)
+    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask, connectivity=8)
     known = np.asarray(known_px, float).reshape(-1, 2)
     best, best_d = None, np.inf
     for i in range(1, n):
         area = int(stats[i, cv2.CC_STAT_AREA])
         if not MIN_AREA_PX <= area <= MAX_AREA_PX:
             continue
-        pts = np.column_stack(np.nonzero(labels == i)[::-1]).astype(np.float32)
+        sel = labels == i
+        pts = np.column_stack(np.nonzero(sel)[::-1]).astype(np.float32)
         (_, _), r = cv2.minEnclosingCircle(pts)
         if area < MIN_FILL * np.pi * max(r, 1.0) ** 2:
             continue
         # the centroid weighted by darkness: the smeared burn's centre is its path's mean
-        wgt = np.clip(background - crop[labels == i], 0, None)
+        wgt = np.clip(background - crop[sel], 0, None)
         c = (pts * wgt[:, None]).sum(axis=0) / max(float(wgt.sum()), 1e-9) + [u0, v0]
         if len(known) and np.min(np.linalg.norm(known - c, axis=1)) < KNOWN_PX:
             continue

@@ -86,11 +86,11 @@ class VisionNode:
             else:
                 self.burns.shot(ev.target_id, ev.burn_id, ev.stamp_ns, ev.pulse_ns, *at)
 
-    def burns_seen(self, stamp_ns: int, left: m.CameraFrame, right: m.CameraFrame, res) -> list:
+    def burns_seen(self, stamp_ns: int, images, res) -> list:
         self._locate_shots(stamp_ns)
         if not self.burns.pending or not self.pipeline.calibrated:
             return []
-        grey = [cv2.cvtColor(f.image(), cv2.COLOR_BGR2GRAY) for f in (left, right)]
+        grey = [cv2.cvtColor(img, cv2.COLOR_BGR2GRAY) for img in images]
         given_up = self.burns.given_up
         out = []
         for shot, pl, pr in self.burns.look(stamp_ns, grey[0], grey[1], res.beam_left_px, res.beam_right_px):
@@ -133,8 +133,10 @@ class VisionNode:
 
     def process(self, left: m.CameraFrame, right: m.CameraFrame) -> None:
         t0 = time.perf_counter_ns()
+        images = None
         try:
-            res = self.pipeline.process(left.image(), right.image())
+            images = (left.image(), right.image())     # decoded once: the detectors and the burns' search
+            res = self.pipeline.process(*images)
         except Exception as exc:
             # Every frame pair gets an answer (the controller waits for it); a failure is an invalid
             # beam, so nothing fires on it, and it is counted and logged.
@@ -147,7 +149,7 @@ class VisionNode:
         self.history.add(left.stamp_ns, res, self.pose_at(left.stamp_ns))
         self.awaiting_mean.append(left.stamp_ns)
         try:
-            burns = self.burns_seen(left.stamp_ns, left, right, res)
+            burns = self.burns_seen(left.stamp_ns, images, res) if images is not None else []
         except Exception as exc:      # a burn not found is a burn not learnt from: never the frame's result
             self.node.stats["burn_errors"] = self.node.stats.get("burn_errors", 0) + 1
             self.node.last_error = f"frame {left.seq}: burns: {type(exc).__name__}: {exc}"
