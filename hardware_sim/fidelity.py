@@ -7,7 +7,8 @@ from __future__ import annotations
 
 FIDELITIES = ("realistic", "ideal")
 EFFECTS = ("bent_fibre", "asap_field_error", "asap_coloured_noise", "asap_latency", "stewart", "distortion",
-           "defocus", "motion_blur", "frame_timing", "cockle", "laser", "looks", "burn_smear")
+           "defocus", "motion_blur", "frame_timing", "cockle", "laser", "looks", "burn_smear",
+           "tool_flex")
 
 
 def parse_fidelity(spec: str) -> tuple[str, tuple[str, ...]]:

@@ -320,6 +320,14 @@ class BurnSmearParams:
 
 
 @dataclass(frozen=True)
+class ToolFlexParams:
+    enabled: bool
+    flexural_rigidity_n_mm2: float
+    linear_density_g_per_mm: float
+    load_cutoff_hz: float
+
+
+@dataclass(frozen=True)
 class RealismParams:
     bent_fibre: BentFibreParams
     asap_field_error: AsapFieldErrorParams
@@ -334,6 +342,7 @@ class RealismParams:
     laser: LaserRealismParams
     looks: LooksParams
     burn_smear: BurnSmearParams
+    tool_flex: ToolFlexParams
 
 
 if tuple(f.name for f in dataclasses.fields(RealismParams)) != EFFECTS:

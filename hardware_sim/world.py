@@ -38,7 +38,7 @@ from .manipulator import Manipulator, StewartManipulator
 from .params import SimParams, load_scenario, sim_params
 from .render import FrameState, PostopMapping, Renderer, distort_points
 from .texture import make_texture
-from .tool import Tool
+from .tool import Tool, ToolFlex
 
 
 @dataclass(frozen=True, slots=True)
@@ -118,6 +118,7 @@ class World:
         self.dt_s = p.time.tick_ns * 1e-9
         rz = p.realism
         self.tool = Tool.from_params(p.tool, seed, rz.bent_fibre)
+        self._flex = ToolFlex(rz.tool_flex, self.tool.l0_mm, self.dt_s) if rz.tool_flex.enabled else None
         self.eye = Eye(p.eye, seed, rz.cockle)
         self._build_rig()
         self.cameras = make_cameras(p.cameras)
@@ -162,6 +163,8 @@ class World:
         self._Rh_blk = np.broadcast_to(self._R_h0, (BLOCK_TICKS, 3, 3))
         self._ph_blk = np.broadcast_to(self._p_h0, (BLOCK_TICKS, 3))
         self._update_pose(self._R_h0, self._p_h0.copy())
+        if self._flex is not None:
+            self._flex.restart()
 
     @classmethod
     def from_scenario(cls, scenario: str | Path = "clamped", seed: int = 0,
@@ -264,6 +267,10 @@ class World:
         self._p_p = p_h + R_h @ m.p_rel
         self._tip = self._p_p + self._R_p @ self.tool.offset_mm
         self._dir = self._R_p @ self.tool.beam_axis
+        if self._flex is not None:   # the probe bends under its weight and the mount's acceleration
+            self._flex.step(self._p_p)
+            bend_mm, self._dir = self._flex.bend(self._R_p @ self.tool.axis, self._dir)
+            self._tip = self._tip + bend_mm
         hist = getattr(self, "_hist", None)
         if hist is not None:
             hist.append((self._tip, self._dir, self._R_p, self._p_p))

@@ -90,7 +90,7 @@ def _step_response(fidelity):
 
 def test_stewart_platform_limits_the_motion():
     t_ideal, _, _, _ = _step_response("ideal")
-    t_real, vmax, final_um, w = _step_response("realistic")
+    t_real, vmax, final_um, w = _step_response("realistic-tool_flex")   # the goal is the rigid tip's
     s = w.params.realism.stewart
     assert vmax <= s.max_speed_mm_s + 1e-9 and vmax > 0.5 * s.max_speed_mm_s   # the speed limit binds
     assert t_real > 2 * t_ideal        # a 600 um move takes longer than on the 100 Hz loop
@@ -247,3 +247,33 @@ def test_the_burns_truth_leaves_the_driver_once_its_smear_is_complete():
     final = w.truth().burns[0]
     np.testing.assert_allclose(sent[0].center_mm, final.center_mm)     # the smeared centre, not the start
     assert sent[0].stamp_ns == final.stamp_ns
+
+
+def test_tool_flex_sags_the_tip_and_turns_the_beam_under_the_probes_weight():
+    bent = World.from_scenario("clamped", seed=2, fidelity="realistic")
+    rigid = World.from_scenario("clamped", seed=2, fidelity="realistic-tool_flex")
+    flex = bent._flex
+    axis = bent._R_p @ bent.tool.axis
+    g_across = np.array([0.0, 0.0, -9810.0]) - (-9810.0 * axis[2]) * axis
+    sag_mm = bent.truth().tip_mm - rigid.truth().tip_mm
+    # the cantilever's q L^4 / 8EI, straight down across the probe (25 deg from vertical: ~20 um)
+    np.testing.assert_allclose(sag_mm, flex.tip_per_acc_mm * g_across, atol=1e-9)
+    assert 15.0 < np.linalg.norm(sag_mm) * 1e3 < 30.0 and sag_mm[2] < 0
+    turn = np.linalg.norm(np.cross(bent.truth().beam_dir, rigid.truth().beam_dir))
+    assert turn == pytest.approx(flex.slope_per_acc * np.linalg.norm(g_across), rel=1e-3)
+
+
+def test_tool_flex_bends_against_the_mounts_acceleration():
+    from hardware_sim.params import ToolFlexParams
+    from hardware_sim.tool import ToolFlex
+    f = ToolFlex(ToolFlexParams(True, 111.0, 0.00055, 83.0), 54.0, 1e-3)
+    axis = np.array([0.0, 0.0, -1.0])                  # a vertical probe: its weight is axial, no sag
+    f.step(np.zeros(3))
+    assert np.linalg.norm(f.bend(axis, axis)[0]) < 1e-12
+    acc_mm_s2, dt = 2000.0, 1e-3                        # the platform's acceleration limit, along x
+    for k in range(1, 200):
+        f.step(np.array([0.5 * acc_mm_s2 * (k * dt) ** 2, 0.0, 0.0]))
+    bend_mm, beam = f.bend(axis, axis)
+    # the probe lags behind the accelerating mount: bent toward -x by q L^4 / 8EI of that load
+    assert bend_mm[0] == pytest.approx(-f.tip_per_acc_mm * acc_mm_s2, rel=1e-3)
+    assert 5.0 < -bend_mm[0] * 1e3 < 20.0 and beam[0] < 0

@@ -19,3 +19,4 @@ sim:
     laser: {enabled: false}
     looks: {enabled: false}
     burn_smear: {enabled: false}
+    tool_flex: {enabled: false}

@@ -87,3 +87,11 @@ sim:
     burn_smear:                 # the beam moves during the 20 ms pulse (paper: 3.0 W, 20 ms): the burn is
       enabled: true             # the union of the spots along its path, its centre the path's mean;
                                 # no parameter of its own (the pulse is base.yaml's, the path the world's)
+    tool_flex:                  # the probe bends as a cantilever from its mount under its weight and the
+      enabled: true             # mount's acceleration (the hand's and the platform's motion); tool.py ToolFlex
+      flexural_rigidity_n_mm2: 111.0   # a 29 G stainless tube (base.yaml's probe; 0.337 / 0.184 mm, E 193 GPa):
+                                # E*I = 111 N mm^2; assumption 100-1000 (a stepped endoprobe is stiffer)
+      linear_density_g_per_mm: 0.00055 # the tube (0.0626 mm^2 of steel, 7.9 g/cm^3) and its fibre; assumption
+                                # 0.0004-0.001. Sags 52 um held level, 22 um at base.yaml's 25 deg tilt
+      load_cutoff_hz: 83.0      # the first bending mode of that cantilever, 54 mm long (3.516/2pi sqrt(EI/rho L^4));
+                                # the quasi-static bend cannot follow faster loads
