@@ -162,6 +162,11 @@ class FramePipeline:
                           _px(tl), _px(tr), tip_ok, tip_mm, tl, tr, bl, br)
 
 
+# The paper's fixed z offset before its joint fit (II.B: "the fixed z-axis offset with a length of
+# 56.0 mm"), which the fit brought to 54.15 mm: the paper's algorithm starts from the length it used.
+PAPER_FIXED_L0_MM = 56.0
+
+
 class VisionHistory:
     """Frame-pair results with their platform pose, by stamp: what calibration and reconstruction use."""
 
@@ -261,13 +266,13 @@ class VisionHistory:
 
     def calibrate_paper(self, stamped, p: np.ndarray, R: np.ndarray, calibration_id: int) -> tuple[m.Calibration, dict]:
         """The paper's II.B as written: the tip detections as the detector gives them, each with the ASAP
-        sample filed with its frame (no mean over the trigger's window), a DLT per camera with the fixed
-        nominal offset [0, 0, l0] (`reprojection_before_px`), then eqs. 1-4's joint Nelder-Mead fit of
+        sample filed with its frame (no mean over the trigger's window), a DLT per camera with the paper's
+        fixed offset [0, 0, 56.0 mm] (`reprojection_before_px`), then eqs. 1-4's joint Nelder-Mead fit of
         (theta_x, theta_y, l0). None of this project's additions: no outlier gate, no image lag, no
         per-camera end-cap correction, no refinement with the beam spots later (calibrate.py)."""
         tl = np.array([r.tip_left_px for _, r, _ in stamped])
         tr = np.array([r.tip_right_px for _, r, _ in stamped])
-        res = dataclasses.replace(calibrate(p, R, tl, tr, l0_nominal_mm=L0_NOMINAL_MM, robust=False), algorithm="paper")
+        res = dataclasses.replace(calibrate(p, R, tl, tr, l0_nominal_mm=PAPER_FIXED_L0_MM, robust=False), algorithm="paper")
         self.last_calibration = res
         self.calibration_points = None     # nothing refines this calibration
         return self.to_message(res, calibration_id), self._calibration_report(res, stamped, tl, tr)

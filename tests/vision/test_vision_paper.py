@@ -10,7 +10,7 @@ from orchestrator.bench.synthetic import calibration_data, stereo_rig
 from services.geometry.camera import dlt_projection, project, reprojection_errors, triangulate
 from services.geometry.plane import fit_plane
 from services.vision.calibrate import calibrate, tip_positions_mm
-from services.vision.pipeline import FramePipeline, PairResult, VisionHistory
+from services.vision.pipeline import PAPER_FIXED_L0_MM, FramePipeline, PairResult, VisionHistory
 from tests.vision.test_vision_reconstruct import _history_of_sweep, _sweep_on_probe_ray
 
 
@@ -33,13 +33,14 @@ def test_paper_calibration_is_the_plain_dlt_and_nelder_mead_fit():
     d = calibration_data(seed=11, n=200, detect_noise_px=0.4, asap_noise_mm=0.003, outlier_fraction=0.05)
     hist = _scan_history(d, d.tip_left_px, d.tip_right_px, mean_shift_mm=0.05)
     cal, report = hist.calibrate(0, 10 ** 12, 7, algorithm="paper")
-    plain = calibrate(d.p_mm, d.R, d.tip_left_px, d.tip_right_px, robust=False)
+    plain = calibrate(d.p_mm, d.R, d.tip_left_px, d.tip_right_px, robust=False, l0_nominal_mm=56.0)
+    assert plain.l0_nominal_mm == PAPER_FIXED_L0_MM == 56.0    # II.B: "a fixed z-axis offset ... of 56.0 mm"
     assert np.allclose(cal.M_left, plain.M_left) and np.allclose(cal.M_right, plain.M_right)
     assert np.allclose(cal.tip_offset_mm, plain.tip_offset_mm)
     assert cal.image_lag_s == 0.0 and report["algorithm"] == "paper" and report["image_lag_ms"] == 0.0
     assert report["inliers"] == report["samples"] == 200          # every detection kept
     assert hist.last_calibration.algorithm == "paper" and hist.calibration_points is None
-    # `before`: both cameras by DLT with the fixed nominal offset [0, 0, l0] (eq. 2 without the fit)
+    # `before`: both cameras by DLT with the paper's fixed offset [0, 0, 56] (eq. 2 without the fit)
     tips0 = tip_positions_mm(d.p_mm, d.R, np.array([0.0, 0.0, plain.l0_nominal_mm]))
     before = np.mean(np.concatenate([reprojection_errors(dlt_projection(tips0, x), tips0, x)
                                      for x in (d.tip_left_px, d.tip_right_px)]))
