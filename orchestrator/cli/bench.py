@@ -131,44 +131,122 @@ def run_table(args: argparse.Namespace) -> int:
     return 0 if not failed else 1
 
 
-def run_budget(args: argparse.Namespace) -> int:
-    """The error budget: one setting on the realistic rig, on the ideal rig, and with each effect off in turn."""
+def budget_numbers(result: dict, threshold_um: float) -> dict:
+    """One run's figures for the budget: from truth (ASAP mm) and from the photograph at the burns'
+    true centres (the paper's lab's measure without the burn detector's error), each with how many
+    burns landed within the setting's threshold."""
+    s = result["summary"]
+    truth = [t["error_um"] for t in result.get("targets", []) if t.get("error_um") is not None]
+    centres = ((result.get("photo_summary") or {}).get("true_centres") or {})
+    photo = [e for e in centres.get("errors_um") or [] if e is not None]
+    return {"burnt": s.get("burnt", 0), "planned": s.get("planned", 0), "time_s": s.get("time_s"),
+            "truth_mean_um": s.get("mean_um"), "truth_max_um": s.get("max_um"),
+            "truth_within": sum(e < threshold_um for e in truth), "truth_scored": len(truth),
+            "photo_mean_um": centres.get("mean_um"), "photo_max_um": centres.get("max_um"),
+            "photo_within": sum(e < threshold_um for e in photo), "photo_scored": len(photo)}
+
+
+def budget_row(label: str, runs: list[dict], trials: int) -> dict:
+    """A variant's figures over its seeds: the seed means' mean, sd and worst; the worst burn; the share
+    of all scored burns within the threshold; the treatment time's mean and worst."""
     import statistics
+
+    def spread(key):
+        v = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
+        if not v:
+            return None
+        return {"mean": statistics.fmean(v), "sd": statistics.stdev(v) if len(v) > 1 else 0.0, "worst": max(v)}
+
+    def within(kind):
+        n = sum(r[f"{kind}_scored"] for r in runs)
+        return {"within": sum(r[f"{kind}_within"] for r in runs), "scored": n}
+    return {"variant": label, "runs": len(runs), "trials": trials,
+            "burnt": sum(r["burnt"] for r in runs), "planned": sum(r["planned"] for r in runs),
+            "truth_mean_um": spread("truth_mean_um"), "truth_worst_burn_um": max((r["truth_max_um"] or 0.0) for r in runs) if runs else None,
+            "truth": within("truth"),
+            "photo_mean_um": spread("photo_mean_um"), "photo_worst_burn_um": max((r["photo_max_um"] or 0.0) for r in runs) if runs else None,
+            "photo": within("photo"), "time_s": spread("time_s")}
+
+
+def budget_markdown(rows: list[dict], title: str, threshold_um: float) -> str:
+    def sp(v):
+        return "-" if v is None else f"{v['mean']:.1f} ({v['sd']:.1f}, {v['worst']:.1f})"
+
+    def w(v):
+        return "-" if not v["scored"] else f"{v['within']}/{v['scored']} ({100.0 * v['within'] / v['scored']:.1f} %)"
+    md = [f"| variant | runs | burnt | photograph at the true centres: mean µm (seed sd, worst seed) | worst burn µm "
+          f"| within {threshold_um:g} µm | from truth: mean µm (seed sd, worst seed) | worst burn µm | within {threshold_um:g} µm "
+          f"| time s (sd, worst) |", "|---|---|---|---|---|---|---|---|---|---|"]
+    def one(v):
+        return "-" if v is None else f"{v:.1f}"
+    for r in rows:
+        md.append(f"| {r['variant']} | {r['runs']}/{r['trials']} | {r['burnt']}/{r['planned']} | {sp(r['photo_mean_um'])} | "
+                  f"{one(r['photo_worst_burn_um'])} | {w(r['photo'])} | {sp(r['truth_mean_um'])} | "
+                  f"{one(r['truth_worst_burn_um'])} | {w(r['truth'])} | {sp(r['time_s'])} |")
+    return f"# {title}\n\n" + "\n".join(md) + "\n"
+
+
+def budget_variants(effects) -> list[tuple[str, str, list[str]]]:
+    """(label, fidelity, effects off): the realistic rig, the ideal rig, then each effect off in turn."""
+    return [("realistic", "realistic", []), ("ideal", "ideal", [])] + [(f"without {e}", "realistic", [e]) for e in effects]
+
+
+def run_budget(args: argparse.Namespace) -> int:
+    """The error budget: one setting on the realistic rig, on the ideal rig, and with each effect off in
+    turn, each on the same seeds; in sequence here, or on Dask workers (`--workers`, `--scheduler`)."""
     from hardware_sim.fidelity import EFFECTS   # the effects' names only
     out = Path(args.out).resolve()
     out.mkdir(parents=True, exist_ok=True)
-    effects = args.effects or list(EFFECTS)
-    variants = [("realistic", "realistic", []), ("ideal", "ideal", [])] + [(f"without {e}", "realistic", [e]) for e in effects]
-    rows = []
+    variants = budget_variants(args.effects or list(EFFECTS))
+    seeds = [args.seed0 + k for k in range(args.trials)]
     t0 = time.monotonic()
-    for label, fidelity, without in variants:
-        runs = []
-        for k in range(args.trials):
-            seed = args.seed0 + k
-            name = f"{args.scenario}-{args.threshold_um:g}um-{'-'.join([fidelity, *without])}-s{seed}"
-            run = argparse.Namespace(**{**vars(args), "fidelity": fidelity, "without": without, "seed": seed,
-                                        "out": str(out / name), "pattern": None, "realtime": False, "quiet": True})
-            done = _completed(Path(run.out)) if args.resume else None
-            code, result = (0, done) if done is not None else run_session(run)
-            if code == 0 and result is not None:
-                runs.append(result["summary"])
-        def agg(key):
-            vals = [r[key] for r in runs if isinstance(r.get(key), (int, float))]
-            return (statistics.fmean(vals), min(vals), max(vals)) if vals else None
-        rows.append({"variant": label, "runs": len(runs), "mean_um": agg("mean_um"), "max_um": agg("max_um"),
-                     "time_s": agg("time_s"), "burnt": [f"{r['burnt']}/{r['planned']}" for r in runs]})
-    def cell(v, p=1):
-        return "-" if v is None else f"{v[0]:.{p}f} ({v[1]:.{p}f}-{v[2]:.{p}f})"
-    md = [f"| variant | runs | mean µm (range over seeds) | max µm | time s | burnt |", "|---|---|---|---|---|---|"]
-    md += [f"| {r['variant']} | {r['runs']} | {cell(r['mean_um'])} | {cell(r['max_um'])} | {cell(r['time_s'])} | "
-           f"{', '.join(r['burnt'])} |" for r in rows]
-    text = (f"# Error budget: {args.scenario} {args.threshold_um:g} um, seeds {args.seed0}..{args.seed0 + args.trials - 1}\n\n"
-            + "\n".join(md) + "\n")
+
+    def name(fidelity, without, seed):
+        return f"{args.scenario}-{args.threshold_um:g}um-{'-'.join([fidelity, *without])}-{args.algorithm}-s{seed}"
+    numbers: dict[tuple[str, int], dict] = {}
+    failed = []
+    if args.workers or args.scheduler:
+        from orchestrator.bench import sweep
+        env = {k: os.environ[k] for k in ("MICRON_SESSION_CONFIG",) if k in os.environ}
+        tasks = {}
+        for label, fidelity, without in variants:
+            for seed in seeds:
+                rig = ["--fidelity", fidelity] + (["--without", *without] if without else [])
+                tasks[(label, seed)] = sweep.Task(args.scenario, float(args.threshold_um), float(args.rate_hz),
+                                                  "-".join([fidelity, *without, args.algorithm]), seed, env=env,
+                                                  out=str(out / name(fidelity, without, seed)), timeout_s=args.timeout,
+                                                  args=tuple(rig + ["--algorithm", args.algorithm]))
+        records = sweep.execute(list(tasks.values()), args.workers or 1, args.scheduler, args.resume)
+        for key, t in tasks.items():
+            rec = records.get(t.run_id, {"status": "failed", "why": "no record"})
+            if rec["status"] == "done":
+                numbers[key] = budget_numbers(rec["result"], args.threshold_um)
+            else:
+                failed.append(f"{key[0]} seed {key[1]}: {rec.get('why', '')}")
+    else:
+        for label, fidelity, without in variants:
+            for seed in seeds:
+                run = argparse.Namespace(**{**vars(args), "fidelity": fidelity, "without": without, "seed": seed,
+                                            "out": str(out / name(fidelity, without, seed)), "pattern": None,
+                                            "realtime": False, "quiet": True})
+                done = _completed(Path(run.out)) if args.resume else None
+                code, result = (0, done) if done is not None else run_session(run)
+                if code == 0 and result is not None:
+                    numbers[(label, seed)] = budget_numbers(result, args.threshold_um)
+                else:
+                    failed.append(f"{label} seed {seed}: {(result or {}).get('aborted', f'exit {code}')}")
+    rows = [budget_row(label, [numbers[(label, s)] for s in seeds if (label, s) in numbers], len(seeds))
+            for label, _, _ in variants]
+    title = (f"Error budget: {args.scenario} {args.threshold_um:g} um, {args.algorithm} algorithm, "
+             f"seeds {seeds[0]}..{seeds[-1]}")
+    text = budget_markdown(rows, title, args.threshold_um)
+    if failed:
+        text += "\nFailed runs:\n" + "\n".join(f"- {f}" for f in failed) + "\n"
     (out / "budget.md").write_text(text)
-    (out / "budget.json").write_text(json.dumps({"rows": rows, "wall_s": time.monotonic() - t0}, indent=2))
+    (out / "budget.json").write_text(json.dumps({"rows": rows, "failed": failed, "wall_s": time.monotonic() - t0}, indent=2))
     print(text)
     print(f"bench: wrote {out / 'budget.md'} ({time.monotonic() - t0:.0f} s wall)")
-    return 0 if all(r["runs"] == args.trials for r in rows) else 1
+    return 0 if not failed else 1
 
 
 def register(sub) -> None:
@@ -198,4 +276,6 @@ def register(sub) -> None:
     b.add_argument("--seed0", type=int, default=1, help="trial k uses seed seed0 + k")
     b.add_argument("--effects", nargs="*", default=None, help="effects to switch off in turn (default: all)")
     b.add_argument("--resume", action="store_true", help="keep the runs under --out that completed before")
+    b.add_argument("--workers", type=int, default=0, help="run the sessions on this many local Dask workers")
+    b.add_argument("--scheduler", default=None, help="run the sessions on this Dask cluster (tcp://host:8786)")
     b.set_defaults(func=run_budget, out="runs/budget")
