@@ -62,3 +62,17 @@ ALGORITHMS: dict[str, dict] = {
     "paper": {"pd_base": "tip", "kz": 1.0, "kp": 0.02, "kd": 0.0, "beam_estimate": "vision", "learn_burn_offset": False, "confirm_with_motion": False,
               "depth_axis": "target", "vision_kf_q_mm2_per_s3": 1.0},
 }
+
+
+def checked_config(config: dict | None) -> dict:
+    """DEFAULT_CONFIG with `config` over it; an unknown key or a bad choice fails here."""
+    cfg = dict(DEFAULT_CONFIG)
+    for k, v in (config or {}).items():
+        if k not in DEFAULT_CONFIG:
+            raise ValueError(f"unknown controller config key {k!r}; known: {sorted(DEFAULT_CONFIG)}")
+        cfg[k] = v
+    if cfg["pd_base"] not in ("aim", "goal", "tip"):
+        raise ValueError(f"pd_base must be 'aim', 'goal' or 'tip', not {cfg['pd_base']!r}")
+    if cfg["depth_axis"] not in ("goal", "target"):
+        raise ValueError(f"depth_axis must be 'goal' or 'target', not {cfg['depth_axis']!r}")
+    return cfg

@@ -27,7 +27,7 @@ import numpy as np
 
 from . import interlock as il
 from .burn_offset import BurnOffset
-from .config import ALGORITHMS, DEFAULT_CONFIG
+from .config import ALGORITHMS, checked_config
 from .inputs import Inputs
 from .outputs import BurnRecord, ControllerState, FireRequest, GoalCommand, TickOutput
 from .programs import Hold, Trajectory, Treat, checked, interpolate
@@ -42,35 +42,16 @@ def _clip_norm(v: np.ndarray, max_norm: float) -> np.ndarray:
     return v if n <= max_norm else v * (max_norm / n)
 
 
-def _checked_config(config: dict | None) -> dict:
-    cfg = dict(DEFAULT_CONFIG)
-    for k, v in (config or {}).items():
-        if k not in DEFAULT_CONFIG:
-            raise ValueError(f"unknown controller config key {k!r}; known: {sorted(DEFAULT_CONFIG)}")
-        cfg[k] = v
-    if cfg["pd_base"] not in ("aim", "goal", "tip"):
-        raise ValueError(f"pd_base must be 'aim', 'goal' or 'tip', not {cfg['pd_base']!r}")
-    if cfg["depth_axis"] not in ("goal", "target"):
-        raise ValueError(f"depth_axis must be 'goal' or 'target', not {cfg['depth_axis']!r}")
-    return cfg
-
-
-def _aim_servo(cfg: dict) -> AimServo | None:
-    if cfg["pd_base"] != "aim":
-        return None
-    return AimServo(cfg["ki_aim"], cfg["kz_aim"], cfg["plant_tau_s"], cfg["plant_speed0_mm_s"], cfg["transit_mm"])
-
-
 class Controller:
     def __init__(self, config: dict | None = None, algorithms: dict | None = None):
         """config: DEFAULT_CONFIG's keys; algorithms: name -> keys it changes, over config.ALGORITHMS."""
-        cfg = _checked_config(config)
+        cfg = checked_config(config)
         self.base_config = dict(config or {})
         self.algorithms = {k: dict(v) for k, v in ALGORITHMS.items()}
         for name, over in (algorithms or {}).items():
             self.algorithms.setdefault(str(name), {}).update(over or {})
         for name, over in self.algorithms.items():
-            _checked_config({**self.base_config, **over})   # a bad key fails here, not at a treatment
+            checked_config({**self.base_config, **over})   # a bad key fails here, not at a treatment
         self.algorithm = "micron"
         self.config = cfg
         self.inputs = Inputs(cfg)
@@ -88,7 +69,7 @@ class Controller:
         self._goal_rcm: np.ndarray | None = None
         self._goal_mode: str | None = None
         self._prev_e: np.ndarray | None = None
-        self._aim = _aim_servo(cfg)
+        self._aim = AimServo.from_config(cfg)
         # treat
         self._trigger: Trigger | None = None
         self._idx: int | None = None
@@ -116,10 +97,10 @@ class Controller:
             raise ValueError(f"unknown algorithm {name!r}; known: {sorted(self.algorithms)}")
         if name == self.algorithm:
             return
-        cfg = _checked_config({**self.base_config, **self.algorithms[name]})
+        cfg = checked_config({**self.base_config, **self.algorithms[name]})
         self.algorithm, self.config = name, cfg
         self.inputs.configure(cfg)
-        self._aim = _aim_servo(cfg)
+        self._aim = AimServo.from_config(cfg)
 
     def set_calibration(self, offset_mm, image_lag_s: float = 0.0) -> None:
         """New tool offset (eq. 3) and image lag: the learnt bias belonged to the old ones, so it is forgotten."""
@@ -461,9 +442,13 @@ class Controller:
             zones = tuple((tuple(float(v) for v in c), r) for c, (_, r) in zip(centres, prog.avoidance_zones))
         plane = self._plane()
         return il.FireConditions(
-            stamp_ns=stamp_ns, vision_frame_stamp_ns=self.inputs.frame_stamp, beam_valid=self.inputs.frame_valid,
+            stamp_ns=stamp_ns,
+            vision_frame_stamp_ns=self.inputs.frame_stamp,
+            beam_valid=self.inputs.frame_valid,
             beam_mm=None if est is None else tuple(float(v) for v in est),
-            d_tip_mm=self.inputs.d_tip, d_lim_mm=prog.d_lim_mm, depth_tolerance_mm=float(cfg["depth_tolerance_mm"]),
+            d_tip_mm=self.inputs.d_tip,
+            d_lim_mm=prog.d_lim_mm,
+            depth_tolerance_mm=float(cfg["depth_tolerance_mm"]),
             tracking=prog.tracking,
             tracker_healthy=self._tracker_ok(stamp_ns),
             target_id=prog.target_ids[self._idx],
@@ -471,8 +456,10 @@ class Controller:
             burnt_target_ids=tuple(sorted(self._burnt)),
             avoidance_zones=zones,
             plane_normal=None if plane is None else tuple(float(v) for v in plane.normal),
-            phase=self._phase, operator_enable=self._operator_enable,
-            vision_stale_after_ns=int(round(cfg["vision_stale_after_s"] * 1e9)))
+            phase=self._phase,
+            operator_enable=self._operator_enable,
+            vision_stale_after_ns=int(round(cfg["vision_stale_after_s"] * 1e9)),
+        )
 
     # --- publishing ---------------------------------------------------------------------------
     def state(self) -> ControllerState:
@@ -482,19 +469,27 @@ class Controller:
         trig = self._trigger
         bias = self.estimator.bias_mm(self.inputs.now) if self.estimator.calibrated else None
         return ControllerState(
-            stamp_ns=self.inputs.now, program=name, program_done=self._done, progress=self.progress,
-            fault=self._fault, goal_mode=self._goal_mode,
+            stamp_ns=self.inputs.now,
+            program=name,
+            program_done=self._done,
+            progress=self.progress,
+            fault=self._fault,
+            goal_mode=self._goal_mode,
             target_index=self._idx if treat and not self._done else None,
             target_id=p.target_ids[self._idx] if treat and not self._done and self._idx is not None else None,
             beam_error_um=self._err_um if treat else None,
             measured_error_um=self._meas_err_um if treat else None,
-            d_tip_mm=self.inputs.d_tip, armed=bool(trig is not None and trig.armed),
+            d_tip_mm=self.inputs.d_tip,
+            armed=bool(trig is not None and trig.armed),
             trigger_state=None if trig is None else trig.state,
             beam_visible=self.inputs.now is not None and self._beam_visible(self.inputs.now),
             bias_um=None if bias is None else float(np.linalg.norm(bias) * 1e3),
             bias_sigma_um=None if bias is None else self.estimator.bias_sigma_mm() * 1e3,
-            refusal_counts=dict(self.interlock.counts), disarm_count=0 if trig is None else trig.disarm_count,
+            refusal_counts=dict(self.interlock.counts),
+            disarm_count=0 if trig is None else trig.disarm_count,
             burns_done=len(self._burnt & set(p.target_ids)) if treat else 0,
             burns_planned=len(p.target_ids) if treat else 0,
-            tip_discrepancy_um=self.inputs.tip_discrepancy_um, unexpected_laser_events=self.unexpected_laser_events,
-            device_refusal_counts=dict(self.device_refusal_counts))
+            tip_discrepancy_um=self.inputs.tip_discrepancy_um,
+            unexpected_laser_events=self.unexpected_laser_events,
+            device_refusal_counts=dict(self.device_refusal_counts),
+        )

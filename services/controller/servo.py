@@ -159,6 +159,13 @@ class AimServo:
 
     SPEED_WINDOW_NS = 10_000_000   # the tip's speed from its displacement over this long (ASAP noise)
 
+    @classmethod
+    def from_config(cls, cfg: dict) -> "AimServo | None":
+        """The aim servo a controller config asks for (`pd_base: aim`), else None."""
+        if cfg["pd_base"] != "aim":
+            return None
+        return cls(cfg["ki_aim"], cfg["kz_aim"], cfg["plant_tau_s"], cfg["plant_speed0_mm_s"], cfg["transit_mm"])
+
     def __init__(self, ki: float, kz: float, plant_tau_s: float, speed0_mm_s: float, transit_mm: float):
         if not (0.0 <= ki < 1.0 and 0.0 <= kz < 1.0 and plant_tau_s > 0.0 and speed0_mm_s > 0.0
                 and transit_mm > 0.0):
