@@ -34,15 +34,15 @@ class BurnOffset:
     def on_burn_seen(self, target_id: int, burn_mm, plane) -> bool:
         """The burn of `target_id` as vision triangulated it; True if it was taken as a sample (the burn's
         centre is the beam's mean over its pulse)."""
+        burn = np.asarray(burn_mm, dtype=float).reshape(-1)
+        if burn.shape != (3,) or not np.all(np.isfinite(burn)):   # checked first: a bad burn costs no pulse
+            raise ValueError(f"on_burn_seen: burn_mm must be 3 finite numbers, got {burn_mm!r}")
         window = self.pulses.pop(int(target_id), None)
         if window is None or plane is None:
             return False
         during = [e for t, e in self.history if window[0] <= t <= window[1]]
         if not during:
             return False
-        burn = np.asarray(burn_mm, dtype=float).reshape(-1)
-        if burn.shape != (3,) or not np.all(np.isfinite(burn)):
-            raise ValueError(f"on_burn_seen: burn_mm must be 3 finite numbers, got {burn_mm!r}")
         d = plane.in_plane(burn - np.mean(during, axis=0))
         if np.linalg.norm(d) > self.max_mm:
             self.rejected += 1     # not this shot's burn (a neighbour, a vessel), or a bad triangulation

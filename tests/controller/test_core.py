@@ -360,10 +360,11 @@ def test_burns_teach_where_the_treatment_beam_lands_and_the_aim_moves_by_it():
     bo.pulse(9, 5000, 5020)
     bo.on_estimate(5010, np.zeros(3))
     assert not bo.on_burn_seen(9, (0.3, 0.0, 0.0), plane) and bo.rejected == 1   # a neighbour's burn
+    bo.pulse(3, 6000, 6020)
+    bo.on_estimate(6010, np.zeros(3))
     with pytest.raises(ValueError):
-        bo.pulse(3, 0, 1)
-        bo.on_estimate(0, np.zeros(3))
         bo.on_burn_seen(3, (np.nan, 0, 0), plane)
+    assert bo.on_burn_seen(3, (0.0, 0.03, 0.0), plane)           # the bad report did not use up the pulse
 
     # the controller aims short of the target by what it learnt; off, it does not
     for learn in (True, False):
