@@ -20,6 +20,11 @@ DEFAULT_CONFIG: dict = {
     "threshold_um": 100.0,  # firing threshold when a Treat program gives none (paper: 20, 50, 100)
     "manual_rate_hz": 1.0,  # manual repetition rate when a Treat program gives none (paper: 0.5, 1.0)
     "vision_stale_after_s": 0.0668,  # two frame periods of 33.4 ms (interlock: vision_stale)
+    "approach_eq12": False,  # a new target is first approached on eq. 12's fixed goal, without firing, and visual
+    #                         servoing starts once the tip is within hold_reached_mm of it (the paper's II: "the
+    #                         corresponding goal position of the laser tip is sent to the Micron controller. During
+    #                         the control, an error ... is minimized by visual servoing"; II.D: "the visual
+    #                         servoing is slower than the control using a fixed goal position")
     "beam_visible_max_age_s": 0.1,  # servo on the beam only if a valid frame is this recent, else eq. 12
     "learn_burn_offset": True,  # aim the beam beside each target by what the burns so far showed: the burn
     #                            vision saw (VisionResult.burns) minus the beam estimate over its pulse, their
@@ -60,7 +65,7 @@ DEFAULT_CONFIG: dict = {
 ALGORITHMS: dict[str, dict] = {
     "micron": {},
     "paper": {"pd_base": "tip", "kz": 1.0, "kp": 0.02, "kd": 0.0, "beam_estimate": "vision", "learn_burn_offset": False, "confirm_with_motion": False,
-              "depth_axis": "target", "vision_kf_q_mm2_per_s3": 1.0},
+              "depth_axis": "target", "vision_kf_q_mm2_per_s3": 1.0, "approach_eq12": True},
 }
 
 

@@ -31,7 +31,7 @@ from .config import ALGORITHMS, checked_config
 from .inputs import Inputs
 from .outputs import BurnRecord, ControllerState, FireRequest, GoalCommand, TickOutput
 from .programs import Hold, Trajectory, Treat, checked, interpolate
-from .servo import AimServo, Plane, depth_corrected_goal, goal_from_target, pd_goal, unit
+from .servo import AimServo, Approach, Plane, depth_corrected_goal, goal_from_target, pd_goal, unit
 from .trigger import FIRING, FrameCheck, Trigger
 
 TREAT_PHASE = il.TREAT_PHASE
@@ -69,6 +69,7 @@ class Controller:
         self._goal_rcm: np.ndarray | None = None
         self._goal_mode: str | None = None
         self._prev_e: np.ndarray | None = None
+        self._approach = Approach()   # the paper's transit to a new target on eq. 12 (config approach_eq12)
         self._aim = AimServo.from_config(cfg)
         # treat
         self._trigger: Trigger | None = None
@@ -159,9 +160,6 @@ class Controller:
     def _tracker_ok(self, now: int) -> bool:
         return self.inputs.tracker_ok(now)
 
-    def _beam_visible(self, now: int) -> bool:
-        return self.inputs.beam_visible(now)
-
     # --- programs -----------------------------------------------------------------------------
     def start_program(self, program, stamp_ns: int) -> None:
         stamp_ns = int(stamp_ns)
@@ -188,6 +186,7 @@ class Controller:
                                     ask_period_ns=int(self.config["ask_period_s"] * 1e9))
             self._trigger.start(stamp_ns)
             self._idx = 0
+            self._approach.start(self.config["approach_eq12"])
 
     def pause(self, stamp_ns: int) -> None:
         """Hold the running program where it is: the goal stays, nothing fires, its clock stops."""
@@ -304,11 +303,11 @@ class Controller:
             self._trigger.finish()
             return
         self._idx = nxt
+        self._approach.start(self.config["approach_eq12"])
         self._trigger.next_target(stamp_ns)
 
     def on_pose(self, stamp_ns: int, platform_p_mm, platform_R, handle_p_mm=None, handle_R=None) -> TickOutput:
         """One ASAP tick: update the beam estimate, return the goal command and maybe a fire request.
-
         The handle pose is accepted for the node's sake and not used: the manipulator's workspace limit
         is the device's to enforce (max_goal_lead_mm keeps the servo from winding up against it)."""
         stamp_ns = int(stamp_ns)
@@ -390,7 +389,7 @@ class Controller:
         goal, mode = self._treat_goal(target, rcm, tip, est, plane, prog.d_lim_mm, stamp_ns)
 
         fire = None
-        poll = trig.poll(stamp_ns, self._err_um, frame)
+        poll = trig.poll(stamp_ns, None if self._approach.active else self._err_um, frame)   # no shot in transit
         if poll.ask:
             cond = self._conditions(stamp_ns, prog, est)
             decision = self.interlock.check(cond)
@@ -409,7 +408,13 @@ class Controller:
 
     def _treat_goal(self, target, rcm, tip, est, plane: Plane, d_lim_mm: float, stamp_ns: int):
         cfg = self.config
-        visible = self._beam_visible(stamp_ns) and est is not None and self.inputs.d_tip is not None
+        if self._approach.active:   # eq. 12's goal is sent; visual servoing once the tip is there (servo.Approach)
+            frame = self.inputs.valid_frame
+            goal = self._approach.goal(stamp_ns, target, rcm, d_lim_mm, tip, cfg["hold_reached_mm"], frame and frame[0])
+            if not self._approach.active:
+                self.inputs.restart_estimate()   # from that frame: a commanded stop is no constant velocity
+            return goal, "eq12"
+        visible = self.inputs.beam_visible(stamp_ns) and est is not None and self.inputs.d_tip is not None
         if self._aim is not None:
             if visible:
                 self._aim.update(stamp_ns, target, rcm, d_lim_mm, plane, tip, est, self.inputs.d_tip)
@@ -482,7 +487,7 @@ class Controller:
             d_tip_mm=self.inputs.d_tip,
             armed=bool(trig is not None and trig.armed),
             trigger_state=None if trig is None else trig.state,
-            beam_visible=self.inputs.now is not None and self._beam_visible(self.inputs.now),
+            beam_visible=self.inputs.now is not None and self.inputs.beam_visible(self.inputs.now),
             bias_um=None if bias is None else float(np.linalg.norm(bias) * 1e3),
             bias_sigma_um=None if bias is None else self.estimator.bias_sigma_mm() * 1e3,
             refusal_counts=dict(self.interlock.counts),

@@ -96,6 +96,12 @@ class Inputs:
         return (self.tracker_healthy and self.tracker_stamp_ns is not None
                 and now - self.tracker_stamp_ns <= self.config["tracker_stale_after_s"] * 1e9)
 
+    def restart_estimate(self) -> None:
+        """Start the estimate again from the latest valid frame, where the estimator can (the paper's
+        vision-only filter: position from that frame, velocity zero); the fused one keeps its bias."""
+        if self.valid_frame is not None and hasattr(self.estimator, "restart"):
+            self.estimator.restart(*self.valid_frame)
+
     def beam_visible(self, now: int) -> bool:
         return (self.frame_valid and self.valid_frame is not None and self.estimator.calibrated
                 and now - self.valid_frame[0] <= self.config["beam_visible_max_age_s"] * 1e9)

@@ -268,6 +268,11 @@ class VisionBeamFilter(_EstimateState):
         self._last_update_ns: int | None = None
         self._estimate: np.ndarray | None = None
 
+    def restart(self, frame_stamp_ns: int, measured_beam_mm) -> None:
+        """Forget the motion so far and start from this frame (a spot at rest there)."""
+        self.reset()
+        self.update(frame_stamp_ns, measured_beam_mm)
+
     def _in_plane(self, v: np.ndarray) -> np.ndarray:
         return v if self._normal is None else project_onto_plane(v, self._normal)
 

@@ -137,6 +137,41 @@ def beam_from_pose(p_mm, R, offset_mm, plane) -> np.ndarray | None:
 
 
 
+class Approach:
+    """The paper's transit to a new target (config approach_eq12). II: "the corresponding goal position of the
+    laser tip is sent to the Micron controller. During the control, an error between the aiming beam ... and
+    the target is minimized by visual servoing"; II.D: "the visual servoing is slower than the control using
+    a fixed goal position". Eq. 12's fixed goal is held, without firing, until the tip is within reached_mm
+    of it and a frame exposed since then has come in: the servo starts from an image of the beam where it
+    now is, not from a vision-only estimate of where it was before the move (measured: 250-690 um stale at
+    the tip's arrival, clamped seed 1). A goal the tip does not reach (a leg at its stroke, a hand pushing)
+    counts as reached after MAX_TRANSIT_NS, so the servo takes over rather than the treatment stalling."""
+
+    MAX_TRANSIT_NS = 500_000_000   # assumption: a 0.6 mm step takes the platform ~0.1 s
+
+    def __init__(self):
+        self.active = False
+        self._start_ns: int | None = None
+        self._arrived_ns: int | None = None
+
+    def start(self, on: bool) -> None:
+        """A new target: transit first if `on`."""
+        self.active, self._start_ns, self._arrived_ns = bool(on), None, None
+
+    def goal(self, stamp_ns: int, target_mm, rcm_mm, d_lim_mm: float, tip_mm, reached_mm: float,
+             frame_stamp_ns: int | None) -> np.ndarray:
+        """Eq. 12's goal; ends the transit once the tip is there and a frame since has arrived."""
+        goal, _ = goal_from_target(target_mm, rcm_mm, d_lim_mm)
+        stamp_ns = int(stamp_ns)
+        self._start_ns = stamp_ns if self._start_ns is None else self._start_ns
+        if self._arrived_ns is None and (float(np.linalg.norm(goal - np.asarray(tip_mm, dtype=float))) <= reached_mm
+                                         or stamp_ns - self._start_ns >= self.MAX_TRANSIT_NS):
+            self._arrived_ns = stamp_ns
+        if self._arrived_ns is not None and frame_stamp_ns is not None and frame_stamp_ns >= self._arrived_ns:
+            self.active = False
+        return goal
+
+
 class AimServo:
     """The aim-point servo (config pd_base "aim"): goal = eq. 12 for (target + c), plus a depth trim c_z.
 

@@ -9,7 +9,7 @@ from services.controller.core import Controller
 from services.controller.kalman import BeamEstimator, VisionBeamFilter
 from services.controller.node import ControllerNode
 from services.controller.programs import Treat
-from services.controller.servo import Plane, intersect_probe_with_plane, tip_from_pose, unit
+from services.controller.servo import Approach, Plane, intersect_probe_with_plane, tip_from_pose, unit
 from test_node_runs import FakeNode, pose
 from toy_loop import pose_from_goal, ring_pattern
 
@@ -56,13 +56,14 @@ def test_paper_goal_is_eq13_from_the_measured_tip_and_eq15_at_kz_1(project):
     program's goal is eq. 13 from the measured tip plus eq. 15 at kz 1 along eq. 12's n_tool."""
     config = _project_config() if project else ({}, {})
     c, plane, targets = _treating("paper", config)
+    _arrive(c, targets[0], (0.08, 0.0, 0.0))   # the frame at the arrival saw the beam where the next does
     # the tip 0.4 mm too high and 0.1 mm aside of eq. 12's goal; vision sees the beam 80 um off the target
     tip = targets[0] + 3.0 * unit(RCM - targets[0]) + np.array([0.1, 0.0, 0.4])
     p, R = pose_from_goal(tip, RCM, c.offset_mm)
-    c.on_pose(0, p, R)
+    c.on_pose(20 * MS, p, R)
     beam = targets[0] + np.array([0.08, 0.0, 0.0])
-    c.on_vision(0, True, beam, None, None)
-    out = c.on_pose(1 * MS, p, R)
+    c.on_vision(20 * MS, True, beam, None, None)
+    out = c.on_pose(21 * MS, p, R)
     assert out.goal.mode == "servo"
     kp = c.algorithms["paper"]["kp"]
     tip_now = tip_from_pose(p, R, c.offset_mm)
@@ -74,6 +75,65 @@ def test_paper_goal_is_eq13_from_the_measured_tip_and_eq15_at_kz_1(project):
     m_.on_pose(0, p, R)
     m_.on_vision(0, True, beam, None, None)
     assert np.linalg.norm(m_.on_pose(1 * MS, p, R).goal.tip_mm - expected) > 0.05
+
+
+def _arrive(c, target, beam_off_mm=(0.0, 0.0, 0.0), t0_ms=0):
+    """The paper's transit to `target` done: the tip at eq. 12's goal and a frame exposed there."""
+    tip = target + 3.0 * unit(RCM - target)
+    p, R = pose_from_goal(tip, RCM, c.offset_mm)
+    assert c.on_pose(t0_ms * MS, p, R).goal.mode == "eq12" and c._approach.active
+    c.on_vision(t0_ms * MS, True, target + np.asarray(beam_off_mm), None, None)
+    out = c.on_pose((t0_ms + 1) * MS, p, R)
+    assert out.goal.mode == "eq12" and not c._approach.active
+    return out
+
+
+def test_paper_approaches_each_target_on_eq12_without_firing_then_servos():
+    """II: the target's goal position is sent, then the beam error is minimised by visual servoing. The
+    transit holds eq. 12's goal and never fires, though the beam it passes over is under the threshold; it
+    ends once the tip is at the goal and a frame exposed since has come in, and the servo then starts from
+    that frame at rest (not from a constant-velocity filter that followed the move)."""
+    c, plane, targets = _treating("paper")
+    c.set_operator_enable(True)
+    goal12 = targets[0] + 3.0 * unit(RCM - targets[0])
+    # on the way: the tip 0.3 mm short, a frame shows the beam passing 10 um from the target, moving fast
+    p, R = pose_from_goal(goal12 + np.array([0.3, 0.0, 0.0]), RCM, c.offset_mm)
+    for k in range(6):
+        c.on_vision(k * 10 * MS, True, targets[0] + np.array([0.2 - 0.04 * k, 0.0, 0.0]), None, None)
+        out = c.on_pose(k * 10 * MS + 1, p, R)
+        assert out.goal.mode == "eq12" and out.fire is None and c._approach.active
+        np.testing.assert_allclose(out.goal.tip_mm, goal12, atol=1e-9)
+    # arrived at 100 ms: still eq. 12 until a frame exposed at or after the arrival is in
+    p, R = pose_from_goal(goal12, RCM, c.offset_mm)
+    assert c.on_pose(100 * MS, p, R).goal.mode == "eq12" and c._approach.active
+    c.on_vision(99 * MS, True, targets[0] + np.array([0.01, 0, 0]), None, None)
+    assert c.on_pose(101 * MS, p, R).goal.mode == "eq12" and c._approach.active
+    c.on_vision(100 * MS, True, targets[0] + np.array([0.01, 0, 0]), None, None)
+    c.on_pose(102 * MS, p, R)
+    assert not c._approach.active
+    np.testing.assert_allclose(c.estimator.predict(150 * MS), targets[0] + np.array([0.01, 0, 0]), atol=1e-9)
+    # from there on the servo runs and the shot is taken on the next confirming frame
+    c.on_vision(133 * MS, True, targets[0] + np.array([0.01, 0, 0]), None, None)
+    out = c.on_pose(133 * MS, p, R)
+    assert out.goal.mode == "servo" and out.fire is not None
+    # micron's own law has no transit: it servoes (and may fire) as soon as the beam is seen
+    m_, _, _ = _treating("micron")
+    assert not m_._approach.active
+
+
+def test_the_transit_hands_over_after_its_limit_when_the_goal_is_out_of_reach():
+    c, plane, targets = _treating("paper")
+    goal12 = targets[0] + 3.0 * unit(RCM - targets[0])
+    p, R = pose_from_goal(goal12 + np.array([0.0, 0.4, 0.0]), RCM, c.offset_mm)   # stuck 0.4 mm away
+    limit_ms = Approach.MAX_TRANSIT_NS // MS
+    for t in range(0, limit_ms, 50):
+        c.on_pose(t * MS, p, R)
+        c.on_vision(t * MS, True, targets[0] + np.array([0.0, 0.4, 0.0]), None, None)
+    assert c._approach.active
+    c.on_pose(limit_ms * MS, p, R)
+    c.on_vision(limit_ms * MS, True, targets[0] + np.array([0.0, 0.4, 0.0]), None, None)
+    c.on_pose(limit_ms * MS + 1, p, R)
+    assert not c._approach.active and c.on_pose(limit_ms * MS + 2, p, R).goal.mode == "servo"
 
 
 def test_vision_filter_ignores_geometry_and_extrapolates_between_frames():
