@@ -21,7 +21,8 @@ DEFAULT_CONFIG: dict = {
     "manual_rate_hz": 1.0,  # manual repetition rate when a Treat program gives none (paper: 0.5, 1.0)
     "vision_stale_after_s": 0.0668,  # two frame periods of 33.4 ms (interlock: vision_stale)
     "approach_eq12": False,  # a new target is first approached on eq. 12's fixed goal, without firing, and visual
-    #                         servoing starts once the tip is within hold_reached_mm of it (the paper's II: "the
+    #                         servoing starts once the tip is within hold_reached_mm of it (or 0.5 s on) and a
+    #                         frame exposed since has come in (servo.Approach; the paper's II: "the
     #                         corresponding goal position of the laser tip is sent to the Micron controller. During
     #                         the control, an error ... is minimized by visual servoing"; II.D: "the visual
     #                         servoing is slower than the control using a fixed goal position")

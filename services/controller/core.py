@@ -308,6 +308,7 @@ class Controller:
 
     def on_pose(self, stamp_ns: int, platform_p_mm, platform_R, handle_p_mm=None, handle_R=None) -> TickOutput:
         """One ASAP tick: update the beam estimate, return the goal command and maybe a fire request.
+
         The handle pose is accepted for the node's sake and not used: the manipulator's workspace limit
         is the device's to enforce (max_goal_lead_mm keeps the servo from winding up against it)."""
         stamp_ns = int(stamp_ns)
@@ -409,8 +410,7 @@ class Controller:
     def _treat_goal(self, target, rcm, tip, est, plane: Plane, d_lim_mm: float, stamp_ns: int):
         cfg = self.config
         if self._approach.active:   # eq. 12's goal is sent; visual servoing once the tip is there (servo.Approach)
-            frame = self.inputs.valid_frame
-            goal = self._approach.goal(stamp_ns, target, rcm, d_lim_mm, tip, cfg["hold_reached_mm"], frame and frame[0])
+            goal = self._approach.goal(stamp_ns, target, rcm, d_lim_mm, tip, cfg["hold_reached_mm"], self.inputs.valid_frame)
             if not self._approach.active:
                 self.inputs.restart_estimate()   # from that frame: a commanded stop is no constant velocity
             return goal, "eq12"

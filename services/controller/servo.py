@@ -159,9 +159,11 @@ class Approach:
         self.active, self._start_ns, self._arrived_ns = bool(on), None, None
 
     def goal(self, stamp_ns: int, target_mm, rcm_mm, d_lim_mm: float, tip_mm, reached_mm: float,
-             frame_stamp_ns: int | None) -> np.ndarray:
-        """Eq. 12's goal; ends the transit once the tip is there and a frame since has arrived."""
+             latest_frame: tuple | None) -> np.ndarray:
+        """Eq. 12's goal; ends the transit once the tip is there and a frame since has arrived.
+        latest_frame: (exposure stamp ns, beam) of the latest frame with a valid beam, or None."""
         goal, _ = goal_from_target(target_mm, rcm_mm, d_lim_mm)
+        frame_stamp_ns = None if latest_frame is None else int(latest_frame[0])
         stamp_ns = int(stamp_ns)
         self._start_ns = stamp_ns if self._start_ns is None else self._start_ns
         if self._arrived_ns is None and (float(np.linalg.norm(goal - np.asarray(tip_mm, dtype=float))) <= reached_mm
