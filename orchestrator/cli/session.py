@@ -299,7 +299,7 @@ def add_session_args(p: argparse.ArgumentParser, algorithms: tuple[str, ...] = m
                      default_algorithm: str = "micron") -> None:
     p.add_argument("--algorithm", choices=algorithms, default=default_algorithm,
                    help="the pipeline: micron (this project's) or paper (the paper's section II as written: "
-                        "fixed-z DLT and eqs. 1-4's fit, stereo beam spots + RANSAC, eq. 13 from the tip with eq. 15 "
+                        "fixed-z DLT and eqs. 1-4's fit, stereo beam spots + RANSAC, each target approached on eq. 12, then eq. 13 from the tip with eq. 15 "
                         f"at kz = 1, a Kalman filter on vision alone; docs/paper-baseline.md); default {default_algorithm}; "
                         "recorded in result.json and calibration.json and printed in the row")
     p.add_argument("--fidelity", choices=("realistic", "ideal"), default=default_fidelity(),
