@@ -11,6 +11,11 @@ controller:
   ki_aim: 0.03               # per 1 kHz tick; measured: 0.2 limit-cycles on the Stewart platform, 0.01-0.1 work
   kz_aim: 0.02               # per tick, the depth trim (assumption: the in-plane gain's order)
   plant_tau_s: 0.005         # assumption: between the ideal loop's ~2 ms and the platform's ~10 ms
+  kalman_r_mm2: 1.0e-3       # one frame's beam noise per axis, (32 um)^2, for both algorithms' filters:
+                             # measured on the realistic rig as the frame-to-frame sd / sqrt(2) of vision
+                             # minus geometry in treatment (clamped seed 1: 26 um, handheld seed 1: 34 um;
+                             # white, lag-1 autocorrelation 0.24 / -0.09). At the default (10 um)^2 the
+                             # fused filter's gate refused 27 of 83 and 32 of 93 of those frames.
   d_lim_mm: 3.0              # tip-to-surface distance along the probe (assumption; paper gives no value)
   depth_tolerance_mm: 0.3    # |d_tip - d_lim| allowed at firing (assumption)
 node:
