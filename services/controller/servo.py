@@ -135,8 +135,6 @@ def beam_from_pose(p_mm, R, offset_mm, plane) -> np.ndarray | None:
     return tip + s * d
 
 
-
-
 class Approach:
     """The paper's transit to a new target (config approach_eq12). II: "the corresponding goal position of the
     laser tip is sent to the Micron controller. During the control, an error between the aiming beam ... and
