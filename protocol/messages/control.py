@@ -80,8 +80,9 @@ class ControllerProgram(Message):
     run_id: int = F("int", default=-1, doc="the run of the device clock it is for (AsapPose.run_id): the "
                     "controller starts it on that run's poses only (-1: on whichever run is current)")
     algorithm: str = F("str", default="micron", choices=ALGORITHMS, doc="the servo and beam estimate a treat "
-                       "program runs with: micron (the controller's configured law) or paper (eq. 13 from the "
-                       "measured tip, eq. 15 at kz = 1, the beam from a Kalman filter on vision alone)")
+                       "program runs with: micron (the controller's configured law) or paper (each target "
+                       "approached on eq. 12, then eq. 13 from the measured tip, eq. 15 at kz = 1, the beam from "
+                       "a Kalman filter on vision alone)")
 
     def validate(self) -> None:
         n = len(self.waypoints)
