@@ -10,6 +10,7 @@ import threading
 import time
 
 import pytest
+import scipy.stats
 import zenoh
 
 from services.recorder.keyexpr import KeyExprError, KeyFilter, matches
@@ -122,8 +123,10 @@ def test_replay_through_a_router_keeps_the_timing(without_acl, endpoint, launch,
             gaps = [b[0] - a[0] for a, b in zip(arrivals, arrivals[1:])]
             want = gap_s / rate
             assert statistics.median(gaps) == pytest.approx(want, abs=0.003), gaps
-            span = arrivals[-1][0] - arrivals[0][0]
-            assert span == pytest.approx((n - 1) * want, rel=0.10), span
+            # the pace over the whole file: a robust slope, so one message held up by a loaded machine at
+            # either end cannot fail it, while a player that drifts (relative sleeps) still does
+            slope = scipy.stats.theilslopes([t for t, _ in arrivals]).slope
+            assert slope == pytest.approx(want, rel=0.05), (slope, gaps)
             assert [p for _, p in arrivals] == [pose(i * 20_000_000, i).encode() for i in range(n)]
 
 
