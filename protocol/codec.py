@@ -80,12 +80,23 @@ class Message:
 
     @classmethod
     def specs(cls) -> dict[str, Spec]:
-        return {f.name: f.metadata["spec"] for f in dataclasses.fields(cls)}
+        # read once per class: poses cross the wire at 1 kHz, and dataclasses.fields is dear
+        got = cls.__dict__.get("_specs")
+        if got is None:
+            got = {f.name: f.metadata["spec"] for f in dataclasses.fields(cls)}
+            cls._specs = got
+            cls._with_default = frozenset(f.name for f in dataclasses.fields(cls)
+                                          if f.default is not dataclasses.MISSING
+                                          or f.default_factory is not dataclasses.MISSING)
+        return got
 
     def to_wire(self) -> dict:
         out: dict[str, Any] = {"schema": self.SCHEMA, "schema_version": self.VERSION}
-        for name, spec in self.specs().items():
-            out[name] = _to_wire(getattr(self, name), spec, f"{self.SCHEMA}.{name}")
+        try:
+            for name, spec in self.specs().items():
+                out[name] = _to_wire(getattr(self, name), spec, name)
+        except EncodeError as exc:   # the schema named here, once, not formatted for every field
+            raise EncodeError(f"{self.SCHEMA}.{exc}") from None
         return out
 
     def encode(self) -> bytes:
@@ -102,9 +113,9 @@ class Message:
         if version != cls.VERSION:
             raise DecodeError(key, "schema_version", f"unknown version {version!r} (this side speaks {cls.VERSION})")
         values = {}
-        defaults = {f.name for f in dataclasses.fields(cls)
-                    if f.default is not dataclasses.MISSING or f.default_factory is not dataclasses.MISSING}
-        for name, spec in cls.specs().items():
+        specs = cls.specs()
+        defaults = cls._with_default
+        for name, spec in specs.items():
             if name not in obj:
                 if name in defaults:     # added later with a default: an older sender or recording lacks it
                     continue
@@ -156,8 +167,9 @@ def _to_wire(value: Any, spec: Spec, where: str) -> Any:
         raise EncodeError(f"{where}: None in a required field")
     k = spec.kind
     if k == "array":
-        arr = np.ascontiguousarray(value, dtype=np.dtype(spec.dtype).newbyteorder("<"))
-        return {"dtype": np.dtype(spec.dtype).name, "shape": list(arr.shape), "data": arr.tobytes()}
+        wire, name = _dtype(spec.dtype)
+        arr = np.ascontiguousarray(value, dtype=wire)
+        return {"dtype": name, "shape": list(arr.shape), "data": arr.tobytes()}
     if k == "msg":
         return value.to_wire()
     if k == "list":
@@ -171,6 +183,17 @@ def _to_wire(value: Any, spec: Spec, where: str) -> Any:
     if k == "dict":
         return {str(a): _plain(b) for a, b in value.items()}
     return value
+
+
+_DTYPES: dict[str, tuple[np.dtype, str]] = {}
+
+
+def _dtype(dtype: str) -> tuple[np.dtype, str]:
+    """A field's little-endian wire dtype and its name, made once per dtype string."""
+    got = _DTYPES.get(dtype)
+    if got is None:
+        got = _DTYPES[dtype] = (np.dtype(dtype).newbyteorder("<"), np.dtype(dtype).name)
+    return got
 
 
 def _plain(v: Any) -> Any:
@@ -216,10 +239,11 @@ def _from_wire(v: Any, spec: Spec, key: str, name: str) -> Any:
 
 
 def _array_from_wire(v: Any, spec: Spec, key: str, name: str) -> np.ndarray:
-    if not isinstance(v, dict) or not {"dtype", "shape", "data"} <= set(v):
+    if not isinstance(v, dict) or "dtype" not in v or "shape" not in v or "data" not in v:
         raise DecodeError(key, name, "expected an array map {dtype, shape, data}")
-    if v["dtype"] != np.dtype(spec.dtype).name:
-        raise DecodeError(key, name, f"dtype {v['dtype']!r}, expected {np.dtype(spec.dtype).name!r}")
+    dt, dt_name = _dtype(spec.dtype)
+    if v["dtype"] != dt_name:
+        raise DecodeError(key, name, f"dtype {v['dtype']!r}, expected {dt_name!r}")
     shape = v["shape"]
     if not isinstance(shape, list) or not all(isinstance(s, int) and s >= 0 for s in shape):
         raise DecodeError(key, name, f"bad shape {shape!r}")
@@ -230,11 +254,11 @@ def _array_from_wire(v: Any, spec: Spec, key: str, name: str) -> np.ndarray:
     data = v["data"]
     if not isinstance(data, bytes):
         raise DecodeError(key, name, "array data is not bytes")
-    dt = np.dtype(spec.dtype).newbyteorder("<")
     expected = math.prod(shape) * dt.itemsize   # Python ints: a huge shape cannot overflow into a match
     if len(data) != expected:
         raise DecodeError(key, name, f"{len(data)} bytes of data for shape {tuple(shape)} (expected {expected})")
     arr = np.frombuffer(data, dtype=dt).reshape(shape)
-    if spec.finite and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+    if spec.finite and dt.kind == "f" and not (all(map(math.isfinite, arr.reshape(-1).tolist())) if arr.size <= 16
+                                                 else np.isfinite(arr).all()):
         raise DecodeError(key, name, "array holds NaN or infinity")
     return arr.astype(arr.dtype.newbyteorder("="), copy=False)
