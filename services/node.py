@@ -48,7 +48,7 @@ class Node:
         self.name = name
         self.ns = ns or K.namespace()
         self.started = time.monotonic()
-        self.inbox: queue.Queue = queue.Queue()
+        self.inbox: queue.SimpleQueue = queue.SimpleQueue()   # C-implemented: ~2 us less a message
         self.stop_event = threading.Event()
         self.rejected: Counter = Counter()
         self.last_error = ""
