@@ -112,6 +112,14 @@ def test_nan_refused():
     w = _pose_wire()
     w["platform_p_mm"] = {"dtype": "float64", "shape": [3], "data": np.array([0, np.nan, 1.0]).tobytes()}
     _refused(w, "platform_p_mm", "NaN")
+    # a 3x3 array (checked value by value) and a 40x3 one (checked by numpy) both refuse a non-finite value
+    for cls, field, shape in ((m.Surface, "H", (3, 3)), (m.DevicePlan, "targets_mm", (40, 3))):
+        arr = np.zeros(shape)
+        arr[-1, -1] = np.inf
+        w = sample(cls).to_wire()
+        w[field] = {"dtype": "float64", "shape": list(shape), "data": arr.tobytes()}
+        with pytest.raises(DecodeError, match=f"field '{field}': array holds NaN or infinity"):
+            protocol.decode(msgpack.packb(w), cls, "k")
     ev = sample(m.VisionResult).to_wire()
     ev["stamp_ns"] = 5
     st = sample(m.ControllerState).to_wire()
