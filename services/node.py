@@ -56,6 +56,9 @@ class Node:
         self._declared: list[Any] = []
         self._publishers: dict[str, zenoh.Publisher] = {}
         self._handlers: dict[str, Handler] = {}
+        # rel -> a handler in this process that is given each message published on rel as well, decoded
+        # from the same bytes (a node hosted in another's process: services/device/node.py)
+        self.loopback: dict[str, Handler] = {}
         self._heartbeat_s = heartbeat_s
         self._signalled = False
         try:
@@ -162,7 +165,11 @@ class Node:
             pub = self._publishers[rel] = self.session.declare_publisher(
                 self.key(rel), congestion_control=zenoh.CongestionControl.BLOCK)
             self._declared.append(pub)
-        pub.put(msg.encode())
+        payload = msg.encode()
+        pub.put(payload)
+        local = self.loopback.get(rel)
+        if local is not None:
+            local(protocol.decode(payload, type(msg), self.key(rel)))
 
     # ------------------------------------------------------------ rejection
     def reject(self, key: str, exc: Exception) -> None:

@@ -12,11 +12,11 @@ from tests.e2e_helpers import ROOT, micron, short_pattern
 pytestmark = pytest.mark.slow
 
 
-def run(tmp_path, name: str, *extra: str):
+def run(tmp_path, name: str, *extra: str, env_extra: dict | None = None):
     out = tmp_path / name
     ep = f"tcp/127.0.0.1:{free_port()}"
     env = dict(os.environ, MICRON_ZENOH_CONNECT=ep, MICRON_ZENOH_LISTEN=ep,
-               MICRON_SESSION_CONFIG=str(ROOT / "tests" / "session-short.yaml"))
+               MICRON_SESSION_CONFIG=str(ROOT / "tests" / "session-short.yaml"), **(env_extra or {}))
     pattern = short_pattern(tmp_path / "targets.json")
     proc = micron("session", "--scenario", "clamped", "--threshold-um", "100", "--seed", "3", "--pattern", str(pattern),
                   "--out", str(out), "--endpoint", ep, "--quiet", *extra, env=env)
@@ -26,7 +26,7 @@ def run(tmp_path, name: str, *extra: str):
 
 
 def test_short_session_end_to_end_is_deterministic(tmp_path):
-    out, result, stdout = run(tmp_path, "a")
+    out, result, stdout = run(tmp_path, "a", env_extra={"MICRON_CONTROLLER_IN_DEVICE": "0"})
     s = result["summary"]
     assert s["planned"] == 4 and s["burnt"] == 4
     # within the threshold plus the spread (a short calibration leaves up to ~70 um of offset error)
@@ -57,7 +57,15 @@ def test_short_session_end_to_end_is_deterministic(tmp_path):
     assert result["photo_summary"]["true_centres"]["burnt"] == 4
     cal = json.loads((out / "calibration.json").read_text())
     assert cal["reprojection_after_px"] < cal["reprojection_before_px"]
-    # lockstep: the same seed gives the same session, bit for bit
-    _, again, _ = run(tmp_path, "b")
+    # lockstep: the same seed gives the same session, bit for bit, with the controller in its own process
+    # or in the device's (MICRON_CONTROLLER_IN_DEVICE): the same commands on the keys, tick for tick
+    out_b, again, _ = run(tmp_path, "b", env_extra={"MICRON_CONTROLLER_IN_DEVICE": "1"})
+    assert (out / "logs" / "controller.log").exists() and not (out_b / "logs" / "controller.log").exists()
     assert [t["burn_mm"] for t in again["targets"]] == [t["burn_mm"] for t in result["targets"]]
     assert again["summary"] == result["summary"]
+
+    def commands(run_dir):
+        return [(r.topic, r.data) for r in reading.run_messages(run_dir, topics=lambda t: "/device/cmd/" in t
+                                                                   and not t.endswith(("permit", "plan")))]
+    sent, sent_b = commands(out), commands(out_b)
+    assert len(sent) > 1000 and sent_b == sent

@@ -18,6 +18,7 @@ from pathlib import Path
 
 from protocol import graph as svc
 from services import zconfig
+from services.device.node import hosts_controller
 from services.security import credentials
 
 log = logging.getLogger("micron.launcher")
@@ -102,8 +103,11 @@ class Launcher:
             if not wait_port(host, port, timeout_s):
                 self.stop()
                 raise RuntimeError(f"the router did not listen on {self.endpoint} within {timeout_s} s")
+        hosted = hosts_controller(self.child_env()) and (self.only is None or "hardware_sim" in self.only)
         for s in services:
             wanted = s.name in self.only if self.only is not None else (not s.optional or s.name in self.extra)
+            if s.name == "controller" and hosted:
+                continue      # it runs inside hardware_sim's process
             if wanted:
                 self._spawn(s.name, s.command)
 

@@ -17,6 +17,7 @@ import logging
 import time
 from collections import deque
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import yaml
@@ -55,8 +56,13 @@ def to_program(msg: m.ControllerProgram):
 
 
 class ControllerNode:
-    def __init__(self, node: Node, config: dict):
+    def __init__(self, node: Node, config: dict, hosted: bool = False):
+        """hosted: run inside the device's process, which hands it the device's poses and laser events
+        itself, in the order it publishes them, and calls on_wait while a lockstep tick waits."""
         self.node = node
+        self.hosted = hosted
+        self.on_wait: Callable[[], bool] | None = None   # hosted: False once the wait is moot (a reset, a stop)
+        self.abandoned = False
         self.core_config = config.get("controller", {})
         self.algorithms = config.get("algorithms", {})   # over services.controller.config.ALGORITHMS
         ncfg = config.get("node", {})
@@ -70,12 +76,13 @@ class ControllerNode:
         self.ended_runs: deque = deque(maxlen=64)  # runs left behind: their late poses and programs are dropped
         self._pose = (np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))
         self._reset_world()
-        node.subscribe("device/asap/pose", self.on_pose)
+        if not hosted:
+            node.subscribe("device/asap/pose", self.on_pose)
+            node.subscribe("device/laser/event", self.on_laser)
         node.subscribe("vision/result", self.on_vision)
         node.subscribe("tracker/pose", self.on_tracker)
         node.subscribe("vision/calibration", lambda c: self.calibrations.__setitem__(c.calibration_id, c))
         node.subscribe("vision/surface", lambda s: self.surfaces.__setitem__(s.surface_id, s))
-        node.subscribe("device/laser/event", self.on_laser)
         node.subscribe("controller/cmd", self.on_program)
         node.subscribe("session/state", lambda s: self.core.set_phase(s.phase))
         # the operator's enable is live: it travels in the session's permit, which the device checks too
@@ -166,6 +173,9 @@ class ControllerNode:
             elif time.monotonic() - last_warn > self.wait_warn_s:
                 last_warn = time.monotonic()
                 log.info("controller: waiting %.0f s for %s", last_warn - t0, what)
+            if self.on_wait is not None and not self.on_wait():
+                self.abandoned = True
+                return False
         return True
 
     def _program_ready(self, msg: m.ControllerProgram) -> bool:
@@ -185,6 +195,7 @@ class ControllerNode:
         while self.deferred:
             p = self.deferred.popleft()
             self.answered = False
+            self.abandoned = False
             try:
                 self.tick(p)
             except Exception as exc:   # a bug or a message that makes no sense: stop, say so, still answer
@@ -239,7 +250,7 @@ class ControllerNode:
             if lockstep and not self._program_ready(self.queued[0]):
                 if not self.pump(lambda: self._program_ready(self.queued[0]), "the program's calibration/surface",
                                  self.result_timeout_s):
-                    if self.node.stop_event.is_set() or self.deferred:
+                    if self.node.stop_event.is_set() or self.deferred or self.abandoned:
                         return     # stopping, or a world reset came while waiting: this tick is moot
                     bad = self.queued.popleft()
                     raise ValueError(f"program {bad.program_id}: calibration {bad.calibration_id} / surface "

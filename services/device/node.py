@@ -17,6 +17,7 @@ import dataclasses
 import logging
 import os
 import time
+from collections import deque
 
 import zenoh
 
@@ -35,8 +36,10 @@ LOCKSTEP_WARN_S = 30.0
 
 
 class DeviceNode:
-    def __init__(self, node: Node, driver: Driver, clock: str, scenario: str, seed: int, answer_every: int = 1):
+    def __init__(self, node: Node, driver: Driver, clock: str, scenario: str, seed: int, answer_every: int = 1,
+                 controller=None):
         self.node, self.driver, self.clock = node, driver, clock
+        self.controller = controller      # a ControllerNode hosted in this process (MICRON_CONTROLLER_IN_DEVICE)
         self.answer_every = max(1, int(answer_every))
         self.cmds = CommandBuffer()
         self.participants: set[str] = set()
@@ -49,12 +52,24 @@ class DeviceNode:
         self.answer_commands = 0
         self.published_armed = False
         self.config = {"scenario": scenario, "seed": seed}
-        node.subscribe("device/cmd/goal", self.on_goal)
         # through self.cmds at call time: a reset replaces the buffer (and with it every grant and lease)
-        node.subscribe("device/cmd/enable", lambda msg: self.cmds.enable(msg))
-        node.subscribe("device/cmd/operator", lambda msg: self.cmds.operator(msg))
-        node.subscribe("device/cmd/laser", self.on_fire)
-        node.subscribe("device/cmd/arm", lambda msg: self.cmds.arm(msg, self.driver.stamp_ns))
+        from_controller = {"device/cmd/goal": self.on_goal,
+                           "device/cmd/enable": lambda msg: self.cmds.enable(msg),
+                           "device/cmd/operator": lambda msg: self.cmds.operator(msg),
+                           "device/cmd/laser": self.on_fire,
+                           "device/cmd/arm": lambda msg: self.cmds.arm(msg, self.driver.stamp_ns)}
+        self.to_controller: deque = deque()   # hosted: (key, message) the controller is given after the tick
+        if controller is None:
+            for rel, handler in from_controller.items():
+                node.subscribe(rel, handler)
+        else:
+            # The controller's commands come from its publish calls, its inputs from this node's, each
+            # also on the keys: no other process can command this device, and no wire in the tick's loop.
+            controller.node.loopback.update(from_controller)
+            self.node.loopback.update({rel: (lambda msg, r=rel: self.to_controller.append((r, msg)))
+                                       for rel in ("device/asap/pose", "device/laser/event")})
+            controller.on_wait = self.while_controller_waits
+            self._status_at = time.monotonic()
         node.subscribe("device/cmd/permit", lambda msg: self.cmds.permit(msg, self.driver.stamp_ns))
         node.subscribe("device/cmd/plan", self.on_plan)
         node.subscribe("tracker/pose", lambda msg: self.cmds.safety.on_tracker(msg))
@@ -207,14 +222,51 @@ class DeviceNode:
                     time.sleep(min(0.0005, (self.driver.stamp_ns + TICK_NS - due) / 1e9))
                     continue
                 self.tick()
+                self.feed_controller()
             elif self.clock == "accelerated":
                 stamp = self.tick()
-                if stamp is not None:
+                if self.controller is not None:
+                    self.feed_controller(stamp)
+                elif stamp is not None:
                     self.wait_answer(stamp)
                 t0_wall, t0_dev = time.monotonic_ns(), self.driver.stamp_ns  # a switch to realtime starts here
             else:
                 self.tick()
+                self.feed_controller()
                 time.sleep(0.0005)
+
+    # ------------------------------------------------------------ a hosted controller
+    def feed_controller(self, answer_stamp_ns: int | None = None) -> None:
+        """Hand the hosted controller this tick's poses and laser events in the order they were published,
+        each after what its inbox already holds, as its own process would take them. A lockstep tick's
+        answer comes back through the loopback before this returns; its time counts as the round trip."""
+        c = self.controller
+        if c is None:
+            return
+        self.reset_pending = False
+        t0_ns = time.monotonic_ns()
+        handlers = {"device/asap/pose": c.on_pose, "device/laser/event": c.on_laser}
+        while self.to_controller and not self.reset_pending and not self.node.stop_event.is_set():
+            rel, msg = self.to_controller.popleft()
+            item = c.node.next_event(0)
+            while item is not None:
+                c.node.dispatch(item)
+                item = c.node.next_event(0)
+            c.node.dispatch((self.node.key(rel), msg, handlers[rel]))
+        self.to_controller.clear()    # after a reset: the old world's
+        if answer_stamp_ns is not None:
+            self.lockstep_waits += 1
+            self.lockstep_wait_ns += time.monotonic_ns() - t0_ns
+
+    def while_controller_waits(self) -> bool:
+        """Called by the hosted controller while a lockstep tick waits (for a program, a vision result): this
+        node's own messages are handled and its status goes out meanwhile. False ends the wait."""
+        if not self.drain():
+            return False
+        if time.monotonic() - self._status_at > STATUS_WAITING_S:
+            self._status_at = time.monotonic()
+            self.publish_status()
+        return not self.reset_pending
 
     def wait_answer(self, stamp_ns: int) -> None:
         """Wait while the controller lives: its liveliness token going away (a crash) ends the wait."""
@@ -260,9 +312,26 @@ def main(argv: list[str]) -> int:
     else:
         log.warning("device: driver %s did not configure: %s", driver.name, driver.detail)
     clock = args.clock if driver.steppable else "external"
+    controller = None
+    if hosts_controller({**os.environ, "MICRON_DRIVER": args.driver}):
+        # the controller in this process, as its own node (its identity, its keys, its liveliness): the
+        # lockstep round trip without the router (docs/performance.md)
+        from services.controller.node import ControllerNode, load_config
+        controller = ControllerNode(Node("controller"), load_config(), hosted=True)
     device = DeviceNode(node, driver, clock, args.scenario, args.seed,
-                        answer_every=int(os.environ.get("MICRON_LOCKSTEP_TICKS", "1")))
+                        answer_every=int(os.environ.get("MICRON_LOCKSTEP_TICKS", "1")), controller=controller)
     try:
+        if controller is not None:
+            controller.node.start()
         return serve(node, lambda _: device.run())
     finally:
+        if controller is not None:
+            controller.node.close()
         driver.finalize()
+
+
+def hosts_controller(env=os.environ) -> bool:
+    """MICRON_CONTROLLER_IN_DEVICE=1 with the simulator's driver: the device's process runs the controller
+    too, and the launcher starts no controller process. Any other driver keeps a controller of its own: a
+    controller that hangs must not stop a real device's safety checks."""
+    return env.get("MICRON_CONTROLLER_IN_DEVICE", "") == "1" and env.get("MICRON_DRIVER", "sim") == "sim"
