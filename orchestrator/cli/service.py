@@ -10,11 +10,18 @@ from protocol import graph
 
 def cmd_service(args: argparse.Namespace) -> int:
     """Run one declared service in this process (what compose and the launcher call)."""
+    from services.device.node import hosts_controller
     from services.zconfig import CredentialError
 
     decl = graph.find(args.name)
     try:
-        code = decl.main()(args.rest)
+        if args.name == "hardware_sim" and hosts_controller():
+            # the one process that runs two services' nodes: composed here, above both (the launcher
+            # then starts no controller process)
+            from services.controller.node import hosted
+            code = decl.main()(args.rest, hosted_controller=hosted)
+        else:
+            code = decl.main()(args.rest)
     except CredentialError as exc:   # one line a person can act on, not a traceback
         print(f"micron service {args.name}: {exc}", file=sys.stderr)
         code = 2

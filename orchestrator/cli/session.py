@@ -198,10 +198,6 @@ def run_session(args: argparse.Namespace, watch=None) -> tuple[int, dict | None]
             launcher = Launcher(endpoint=endpoint, log_dir=out / "logs",
                                 env={"MICRON_CLOCK": "realtime" if args.realtime else "accelerated",
                                      "MICRON_SCENARIO": args.scenario, "MICRON_SEED": str(args.seed),
-                                     # accelerated: the controller in the device's process, the lockstep's
-                                     # round trip without the router (one seed, one result, either way)
-                                     "MICRON_CONTROLLER_IN_DEVICE": os.environ.get(
-                                         "MICRON_CONTROLLER_IN_DEVICE", "0" if args.realtime else "1"),
                                      # its own set, accelerated: the router enforces; counting would slow the lockstep
                                      "MICRON_ROUTER_AUDIT": os.environ.get("MICRON_ROUTER_AUDIT", "0")})
             for warning in preflight.monitor_ports():

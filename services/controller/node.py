@@ -9,6 +9,11 @@ Every tick is answered, whatever fails while handling it: a failure stops the pr
 arm request, and the fault goes out on `controller/state` (a silent controller would freeze lockstep).
 While a treat program runs the node renews its arm request (`device/cmd/arm`) every ARM_RENEW_NS of
 device time; the device's lease lapses 50 ms after the last one.
+
+Hosted (MICRON_CONTROLLER_IN_DEVICE=1, services/device/node.py): the same node in the simulator's
+process. The device hands it its poses and laser events itself, in the order it publishes them, and its
+commands reach the device through the node's loopback as well as the keys. While a lockstep tick waits,
+`on_wait` lets the device handle its own messages.
 """
 from __future__ import annotations
 
@@ -421,6 +426,11 @@ class ControllerNode:
             fault=st.fault or self.node_fault or "", refusals=dict(st.refusal_counts),
             burnt_ids=[int(i) for i in burnt]))
         self.node.stats.update(ticks=self.ticks, burns=st.burns_done, refusals=dict(st.refusal_counts))
+
+
+def hosted() -> ControllerNode:
+    """The controller as the device's process hosts it (MICRON_CONTROLLER_IN_DEVICE): its own node."""
+    return ControllerNode(Node("controller"), load_config(), hosted=True)
 
 
 def main(argv: list[str]) -> int:

@@ -297,7 +297,9 @@ class DeviceNode:
                 log.info("device: waiting %.0f s for the controller's answer to stamp %d", last - t0, stamp_ns)
 
 
-def main(argv: list[str]) -> int:
+def main(argv: list[str], hosted_controller=None) -> int:
+    """hosted_controller: a callable that makes the ControllerNode this process hosts
+    (MICRON_CONTROLLER_IN_DEVICE; orchestrator/cli/service.py composes the two)."""
     p = argparse.ArgumentParser(prog="micron service hardware_sim")
     p.add_argument("--driver", default=os.environ.get("MICRON_DRIVER", "sim"))
     p.add_argument("--clock", default=os.environ.get("MICRON_CLOCK", "realtime"),
@@ -313,11 +315,10 @@ def main(argv: list[str]) -> int:
         log.warning("device: driver %s did not configure: %s", driver.name, driver.detail)
     clock = args.clock if driver.steppable else "external"
     controller = None
-    if hosts_controller({**os.environ, "MICRON_DRIVER": args.driver}):
+    if hosted_controller is not None and hosts_controller({**os.environ, "MICRON_DRIVER": args.driver}):
         # the controller in this process, as its own node (its identity, its keys, its liveliness): the
         # lockstep round trip without the router (docs/performance.md)
-        from services.controller.node import ControllerNode, load_config
-        controller = ControllerNode(Node("controller"), load_config(), hosted=True)
+        controller = hosted_controller()
     device = DeviceNode(node, driver, clock, args.scenario, args.seed,
                         answer_every=int(os.environ.get("MICRON_LOCKSTEP_TICKS", "1")), controller=controller)
     try:
