@@ -65,7 +65,6 @@ class ControllerNode:
         """hosted: run inside the device's process, which hands it the device's poses and laser events
         itself, in the order it publishes them, and calls on_wait while a lockstep tick waits."""
         self.node = node
-        self.hosted = hosted
         self.on_wait: Callable[[], bool] | None = None   # hosted: False once the wait is moot (a reset, a stop)
         self.abandoned = False
         self.core_config = config.get("controller", {})

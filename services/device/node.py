@@ -69,6 +69,8 @@ class DeviceNode:
             self.node.loopback.update({rel: (lambda msg, r=rel: self.to_controller.append((r, msg)))
                                        for rel in ("device/asap/pose", "device/laser/event")})
             controller.on_wait = self.while_controller_waits
+            self._controller_handlers = {"device/asap/pose": controller.on_pose,
+                                         "device/laser/event": controller.on_laser}
             self._status_at = time.monotonic()
         node.subscribe("device/cmd/permit", lambda msg: self.cmds.permit(msg, self.driver.stamp_ns))
         node.subscribe("device/cmd/plan", self.on_plan)
@@ -245,7 +247,7 @@ class DeviceNode:
             return
         self.reset_pending = False
         t0_ns = time.monotonic_ns()
-        handlers = {"device/asap/pose": c.on_pose, "device/laser/event": c.on_laser}
+        handlers = self._controller_handlers
         while self.to_controller and not self.reset_pending and not self.node.stop_event.is_set():
             rel, msg = self.to_controller.popleft()
             item = c.node.next_event(0)
