@@ -89,12 +89,30 @@ class Node:
         if graph.intersects(rel, f"{K.TRUTH_PREFIX}/**") and not getattr(self, "allow_truth", False):
             raise PermissionError(f"{self.name}: services may not subscribe to simulator truth ({rel})")
 
-    def subscribe(self, rel: str, handler: Handler, cls: type[Message] | None = None) -> None:
-        """Decode samples on `rel` as `cls` (default: the key table's class) and queue them."""
+    def subscribe(self, rel: str, handler: Handler, cls: type[Message] | None = None,
+                  newest: Callable[[Message], bool] | None = None, superseded: Handler | None = None) -> None:
+        """Decode samples on `rel` as `cls` (default: the key table's class) and queue them.
+
+        newest: a message for which it holds is dropped, unhandled, when a newer one on `rel` for which
+        it holds too arrived before its turn: a node that fell behind acts on the newest (a real-time
+        controller's backlog of poses only adds lag). Each drop is counted in stats["superseded"] and
+        given to `superseded` instead, for the bookkeeping that must see every message."""
         self.check_truth(rel)
         self.check("subscribes", rel)
         full = self.key(rel)
         cls = cls or K.spec_for(rel, self.ns).msg
+        latest = [0]    # the newest such message's number; written on this subscription's zenoh thread only
+
+        def stale_or(mine: int) -> Handler:
+            def handle(msg: Message) -> None:
+                if mine == latest[0]:
+                    handler(msg)
+                    return
+                counts = self.stats.setdefault("superseded", {})
+                counts[rel] = counts.get(rel, 0) + 1
+                if superseded is not None:
+                    superseded(msg)
+            return handle
 
         def on_sample(sample: zenoh.Sample) -> None:
             k = str(sample.key_expr)
@@ -103,7 +121,11 @@ class Node:
             except DecodeError as exc:
                 self.reject(k, exc)
                 return
-            self.inbox.put((k, msg, handler))
+            if newest is not None and newest(msg):
+                latest[0] += 1
+                self.inbox.put((k, msg, stale_or(latest[0])))
+            else:
+                self.inbox.put((k, msg, handler))
 
         self._declared.append(self.session.declare_subscriber(full, on_sample))
 

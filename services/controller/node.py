@@ -81,7 +81,11 @@ class ControllerNode:
         self._pose = (np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))
         self._reset_world()
         if not hosted:
-            node.subscribe("device/asap/pose", self.on_pose)
+            # in real time a backlog of poses (this process starved of CPU) is dropped for the newest:
+            # a goal for a pose 100 ms old is no use, and working through them would leave the laser's
+            # events, and with them every shot, behind by as long (lockstep poses are each handled)
+            node.subscribe("device/asap/pose", self.on_pose, newest=lambda p: not p.lockstep,
+                           superseded=self.on_superseded_pose)
             node.subscribe("device/laser/event", self.on_laser)
         node.subscribe("vision/result", self.on_vision)
         node.subscribe("tracker/pose", self.on_tracker)
@@ -134,6 +138,13 @@ class ControllerNode:
         self.core.on_laser_event(ev.stamp_ns, ev.target_id, ev.burn_id, fired=ev.fired, pulse_ns=ev.pulse_ns,
                                  refusals=tuple(ev.refusals))
         self.publish_state(force=True)
+
+    def on_superseded_pose(self, pose: m.AsapPose) -> None:
+        """A real-time pose dropped for a newer one: only the frame it triggered is kept, so that frame's
+        vision result is still applied."""
+        if pose.run_id == self.run_id and pose.stamp_ns > self.last_stamp and pose.frame_seq > self.last_frame_seq:
+            self.frames.append((pose.frame_seq, pose.frame_stamp_ns))
+            self.last_frame_seq = pose.frame_seq
 
     def on_program(self, msg: m.ControllerProgram) -> None:
         if msg.run_id in self.ended_runs:

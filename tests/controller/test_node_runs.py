@@ -23,7 +23,7 @@ class FakeNode:
         self.stats: dict = {}
         self.last_error = ""
 
-    def subscribe(self, rel, handler):
+    def subscribe(self, rel, handler, **kw):
         self.handlers[rel] = handler
 
     def key(self, rel):
@@ -83,3 +83,23 @@ def test_a_program_for_the_next_run_waits_for_its_first_pose():
     # and a program still addressed to run 1 is dropped, not queued
     c.on_program(hold(8, run_id=1))
     assert not c.queued
+
+
+def rt_pose(stamp_ms: int, lockstep: bool, frame_seq: int) -> m.AsapPose:
+    p = pose(run_id=1, stamp_ms=stamp_ms, answer=False)
+    p.lockstep, p.frame_seq = lockstep, frame_seq
+    return p
+
+
+def test_the_controller_keeps_the_frames_of_the_poses_it_drops():
+    """A dropped real-time pose's frame trigger is kept, so its vision result is still applied."""
+    c = ControllerNode(FakeNode(), {})
+    c.on_pose(rt_pose(1, lockstep=False, frame_seq=0))
+    c.on_superseded_pose(rt_pose(2, lockstep=False, frame_seq=1))
+    c.on_superseded_pose(rt_pose(3, lockstep=False, frame_seq=1))   # the same frame: once
+    c.on_pose(rt_pose(4, lockstep=False, frame_seq=2))
+    assert [seq for seq, _ in c.frames] == [0, 1, 2]
+    other_run = rt_pose(5, lockstep=False, frame_seq=3)
+    other_run.run_id = 2                                          # a reset's pose: the next tick's to take
+    c.on_superseded_pose(other_run)
+    assert [seq for seq, _ in c.frames] == [0, 1, 2]
