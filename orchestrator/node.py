@@ -111,7 +111,8 @@ class Orchestrator:
         node.subscribe("session/cmd", self.on_command)
         node.subscribe("device/status", s.on_device)
         node.subscribe("controller/state", s.on_controller)
-        node.subscribe("device/asap/pose", self.on_pose)
+        # the session keeps only the newest pose: in real time one a newer pose overtook is not handled
+        node.subscribe("device/asap/pose", self.on_pose, droppable=lambda p: None if p.lockstep else p.stamp_ns)
         node.subscribe("device/laser/event", s.on_laser)
         node.subscribe("scoring/result", s.on_score)
         node.subscribe("vision/result", s.on_vision)

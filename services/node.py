@@ -90,22 +90,26 @@ class Node:
             raise PermissionError(f"{self.name}: services may not subscribe to simulator truth ({rel})")
 
     def subscribe(self, rel: str, handler: Handler, cls: type[Message] | None = None,
-                  newest: Callable[[Message], bool] | None = None, superseded: Handler | None = None) -> None:
+                  droppable: Callable[[Message], int | None] | None = None, keep_ns: int = 0,
+                  superseded: Handler | None = None) -> None:
         """Decode samples on `rel` as `cls` (default: the key table's class) and queue them.
 
-        newest: a message for which it holds is dropped, unhandled, when a newer one on `rel` for which
-        it holds too arrived before its turn: a node that fell behind acts on the newest (a real-time
-        controller's backlog of poses only adds lag). Each drop is counted in stats["superseded"] and
-        given to `superseded` instead, for the bookkeeping that must see every message."""
+        droppable: the stamp (ns) of a message a node that fell behind may drop, or None. Such a message is
+        dropped unhandled when, by its turn, the last droppable one on `rel` to arrive is stamped more
+        than keep_ns after it: a node starved of CPU then works on the recent past, not a growing backlog
+        (a real-time controller's poses). Each drop is counted in stats["superseded"] and given to
+        `superseded` instead, for the bookkeeping that must see every message."""
         self.check_truth(rel)
         self.check("subscribes", rel)
         full = self.key(rel)
         cls = cls or K.spec_for(rel, self.ns).msg
-        latest = [0]    # the newest such message's number; written on this subscription's zenoh thread only
+        # the stamp of the last droppable message to arrive (not the largest: a reset sends the clock back);
+        # written on this subscription's zenoh thread only
+        latest = [0]
 
-        def stale_or(mine: int) -> Handler:
+        def unless_behind(stamp_ns: int) -> Handler:
             def handle(msg: Message) -> None:
-                if mine == latest[0]:
+                if latest[0] - stamp_ns <= keep_ns:
                     handler(msg)
                     return
                 counts = self.stats.setdefault("superseded", {})
@@ -121,11 +125,12 @@ class Node:
             except DecodeError as exc:
                 self.reject(k, exc)
                 return
-            if newest is not None and newest(msg):
-                latest[0] += 1
-                self.inbox.put((k, msg, stale_or(latest[0])))
-            else:
+            stamp_ns = droppable(msg) if droppable is not None else None
+            if stamp_ns is None:
                 self.inbox.put((k, msg, handler))
+            else:
+                latest[0] = stamp_ns
+                self.inbox.put((k, msg, unless_behind(stamp_ns)))
 
         self._declared.append(self.session.declare_subscriber(full, on_sample))
 

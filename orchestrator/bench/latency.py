@@ -63,6 +63,7 @@ class Latency:
     pose_to_goal: Stat = field(default_factory=Stat)
     deadline_misses: int = 0
     goals_missing: int = 0
+    frames_unanswered: int = 0             # frames with no vision result (dropped: vision behind in real time)
     device_pace: float | None = None       # device s per wall s over the poses (1.0: kept real time)
     worst_pose_gap_ms: float | None = None
 
@@ -155,6 +156,7 @@ def analyse(path: str | Path) -> Latency:
         out.device_pace = pace_dev / pace_wall
         out.worst_pose_gap_ms = gap_max / 1e6
     out.goals_missing = max(0, out.poses - len(p2g))
+    out.frames_unanswered = max(0, out.frames - len(f2v))
     out.deadline_misses = misses + out.goals_missing
     out.frame_to_vision, out.frame_to_goal = Stat.of(f2v), Stat.of(f2g)
     out.vision_to_goal, out.pose_to_goal = Stat.of(v2g), Stat.of(p2g)
@@ -176,6 +178,9 @@ def format_report(r: Latency) -> str:
     if r.device_pace is not None:
         lines.append(f"device pace: {r.device_pace:.3f} device s per wall s (1.000 = real time); worst gap "
                      f"between two poses {r.worst_pose_gap_ms:.1f} ms")
+    if r.frames:
+        lines.append(f"frames with no vision result: {r.frames_unanswered} of {r.frames} "
+                     f"({100 * r.frames_unanswered / r.frames:.1f} %; in real time vision drops a pair newer frames overtook)")
     lines.append(f"1 kHz deadline misses: {r.deadline_misses} of {r.poses} poses ({100 * r.miss_fraction:.2f} %; "
                  f"{r.goals_missing} never answered)")
     return "\n".join(lines)

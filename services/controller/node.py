@@ -38,6 +38,9 @@ from services.node import Node, serve
 log = logging.getLogger("micron.controller")
 CONFIG = Path(__file__).resolve().parents[2] / "configs" / "controller.yaml"
 ARM_RENEW_NS = 20_000_000
+# the most a real-time tick may lag the newest pose: with a renewal every ARM_RENEW_NS, the arm lease
+# (50 ms) holds through it
+POSE_KEEP_NS = 20_000_000
 
 
 def load_config(path: Path = CONFIG) -> dict:
@@ -81,11 +84,11 @@ class ControllerNode:
         self._pose = (np.zeros(3), np.array([0.0, 0.0, 0.0, 1.0]))
         self._reset_world()
         if not hosted:
-            # in real time a backlog of poses (this process starved of CPU) is dropped for the newest:
-            # a goal for a pose 100 ms old is no use, and working through them would leave the laser's
-            # events, and with them every shot, behind by as long (lockstep poses are each handled)
-            node.subscribe("device/asap/pose", self.on_pose, newest=lambda p: not p.lockstep,
-                           superseded=self.on_superseded_pose)
+            # in real time, poses more than POSE_KEEP_NS behind the last to arrive (this process starved of
+            # CPU) are dropped: working through them left the laser's events, and every shot, as far behind
+            # (a fault at 0.5 s). Lockstep poses are each handled: the device waits for their answers.
+            node.subscribe("device/asap/pose", self.on_pose, droppable=lambda p: None if p.lockstep else p.stamp_ns,
+                           keep_ns=POSE_KEEP_NS, superseded=self.on_superseded_pose)
             node.subscribe("device/laser/event", self.on_laser)
         node.subscribe("vision/result", self.on_vision)
         node.subscribe("tracker/pose", self.on_tracker)
@@ -140,7 +143,7 @@ class ControllerNode:
         self.publish_state(force=True)
 
     def on_superseded_pose(self, pose: m.AsapPose) -> None:
-        """A real-time pose dropped for a newer one: only the frame it triggered is kept, so that frame's
+        """A real-time pose dropped, too far behind: only the frame it triggered is kept, so that frame's
         vision result is still applied."""
         if pose.run_id == self.run_id and pose.stamp_ns > self.last_stamp and pose.frame_seq > self.last_frame_seq:
             self.frames.append((pose.frame_seq, pose.frame_stamp_ns))
@@ -326,7 +329,12 @@ class ControllerNode:
                     # the frame counts as invalid, so nothing fires on it
                     self.node.stats["results_missing"] = self.node.stats.get("results_missing", 0) + 1
             elif seq not in self.vision and seq not in self.tracker:
-                break
+                if not (self._superseded(self.vision, seq)
+                        or ("vision" not in self.present and self._superseded(self.tracker, seq))):
+                    break
+                # results leave in frame order, so a later frame's means this one's will not come
+                # (vision dropped it, behind in real time, or it was lost): waiting would stall them all
+                self.node.stats["results_missing"] = self.node.stats.get("results_missing", 0) + 1
             self.frames.popleft()
             v = self.vision.pop(seq, None)
             if v is not None:

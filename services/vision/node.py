@@ -1,8 +1,9 @@
 """Vision node: pairs the camera frames, runs the detectors and triangulation, serves calibration and
 surface reconstruction on `vision/rpc`, and keeps the calibration on `vision/calibration`.
 
-It sees only pixels and ASAP poses; every frame pair gets a result (valid or with its reason), which
-is what lets the controller wait for it in accelerated mode.
+It sees only pixels and ASAP poses; in lockstep every frame pair gets a result (valid or with its reason),
+which is what lets the controller wait for it. In real time a pair more than two frame periods behind
+the newest frames to arrive is dropped unprocessed and counted (stats "frames_dropped").
 """
 from __future__ import annotations
 
@@ -26,6 +27,7 @@ from services.vision.pipeline import (POSE_MEAN_HALF_NS, FramePairs, FramePipeli
 
 log = logging.getLogger("micron.vision")
 DRAIN_TIMEOUT_S = 5.0
+FRAME_KEEP_NS = 66_800_000   # two frame periods: the controller's vision_stale_after_s
 
 
 class VisionNode:
@@ -43,8 +45,16 @@ class VisionNode:
         self.next_id = 1
         self.drain_timeout_s = DRAIN_TIMEOUT_S    # 0 where nothing more can come before an answer (offline)
         self.calibration_path = ""    # where the last computed calibration is saved (and re-saved when refined)
-        node.subscribe("device/camera/left", lambda f: self.on_frame(f, "left"))
-        node.subscribe("device/camera/right", lambda f: self.on_frame(f, "right"))
+        # In real time a frame more than FRAME_KEEP_NS behind the last of its camera to arrive (vision
+        # slower than the cameras, or starved of CPU) is dropped with its pair: its result would reach
+        # the controller stale (vision_stale), behind every newer one. Lockstep frames are each
+        # processed: the controller waits for every result.
+        self.realtime = False                     # the clock of the last pose
+        self.dropped: deque = deque(maxlen=64)    # seqs of triggers dropped: their partner frame goes too
+        for side in ("left", "right"):
+            node.subscribe(f"device/camera/{side}", lambda f, s=side: self.on_frame(f, s),
+                           droppable=lambda f: f.stamp_ns if self.realtime else None, keep_ns=FRAME_KEEP_NS,
+                           superseded=self.on_dropped)
         node.subscribe("device/asap/pose", self.on_pose)
         self.burns = BurnWatch()          # shots whose burn is still to be found in the frames
         self.shots: deque = deque()       # laser events not yet located in the frames
@@ -59,6 +69,7 @@ class VisionNode:
         if pose.stamp_ns < self.last_stamp:
             self.reset()
         self.last_stamp = pose.stamp_ns
+        self.realtime = not pose.lockstep
         self.poses.append((pose.stamp_ns, pose.platform_p_mm, pose.platform_q_xyzw))
         while self.awaiting_mean and self.awaiting_mean[0] + POSE_MEAN_HALF_NS <= pose.stamp_ns:
             stamp = self.awaiting_mean.popleft()
@@ -110,10 +121,20 @@ class VisionNode:
         self.waiting.clear()
         self.awaiting_mean.clear()
         self.pairs.clear()
+        self.dropped.clear()
         self.poses.clear()
         self.pipeline.forget()
 
+    def on_dropped(self, frame: m.CameraFrame) -> None:
+        """A real-time frame too far behind: its trigger gets no result."""
+        if frame.seq not in self.dropped:
+            self.dropped.append(frame.seq)
+            self.pairs.discard(frame.seq)
+            self.node.stats["frames_dropped"] = self.node.stats.get("frames_dropped", 0) + 1
+
     def on_frame(self, frame: m.CameraFrame, side: str) -> None:
+        if frame.seq in self.dropped:
+            return          # its partner was dropped
         pair = self.pairs.add(frame, side)
         if pair is None:
             return

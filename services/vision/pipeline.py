@@ -81,6 +81,11 @@ class FramePairs:
         other.pop(frame.seq)
         return (frame, partner) if frame.camera == "left" else (partner, frame)
 
+    def discard(self, seq: int) -> None:
+        """Forget a trigger's half pair, if one waits."""
+        for d in self.pending.values():
+            d.pop(seq, None)
+
     def clear(self) -> None:
         for d in self.pending.values():
             d.clear()

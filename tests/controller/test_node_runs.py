@@ -92,7 +92,7 @@ def rt_pose(stamp_ms: int, lockstep: bool, frame_seq: int) -> m.AsapPose:
 
 
 def test_the_controller_keeps_the_frames_of_the_poses_it_drops():
-    """A dropped real-time pose's frame trigger is kept, so its vision result is still applied."""
+    """A real-time pose dropped too far behind keeps its frame trigger, so its vision result is still applied."""
     c = ControllerNode(FakeNode(), {})
     c.on_pose(rt_pose(1, lockstep=False, frame_seq=0))
     c.on_superseded_pose(rt_pose(2, lockstep=False, frame_seq=1))
@@ -103,3 +103,24 @@ def test_the_controller_keeps_the_frames_of_the_poses_it_drops():
     other_run.run_id = 2                                          # a reset's pose: the next tick's to take
     c.on_superseded_pose(other_run)
     assert [seq for seq, _ in c.frames] == [0, 1, 2]
+
+
+def test_in_real_time_a_frame_whose_result_will_not_come_does_not_stall_the_later_ones():
+    """Results leave vision in frame order: once a later frame's result is here, an earlier one's will not
+    come (dropped in real time, or lost), and the later results are applied instead of waiting forever."""
+    fake = FakeNode()
+    c = ControllerNode(fake, {})
+    c.present.add("vision")
+    c.on_pose(rt_pose(1, lockstep=False, frame_seq=0))
+    c.on_pose(rt_pose(34, lockstep=False, frame_seq=1))
+    c.on_pose(rt_pose(67, lockstep=False, frame_seq=2))
+    c.apply_results(67_000_000, lockstep=False)
+    assert [seq for seq, _ in c.frames] == [0, 1, 2]               # nothing came yet: they wait
+    c.on_vision(m.VisionResult(stamp_ns=67_000_000, seq=2, beam_left_px=np.zeros(2), beam_right_px=np.zeros(2),
+                               beam_valid=False, beam_reason="not_found", beam_mm=np.zeros(3),
+                               tip_left_px=np.zeros(2), tip_right_px=np.zeros(2), tip_valid=False,
+                               tip_mm=np.zeros(3), calibrated=False, processing_ns=1, burns=[]))
+    c.apply_results(68_000_000, lockstep=False)
+    assert not c.frames and not c.vision
+    assert fake.stats["results_missing"] == 2
+    assert c.core.inputs.frame_stamp == 67_000_000                 # frame 2's result was applied

@@ -1,6 +1,7 @@
-"""Node.subscribe(newest=...): a node that fell behind handles only the newest of the messages it may
-drop, counts the others and hands them to its `superseded` bookkeeping; every other message, and the
-order of what is handled, stay as they were. Pure: a fake zenoh session, the node's own inbox."""
+"""Node.subscribe(droppable=..., keep_ns=...): a node that fell behind drops the messages it may drop that
+are more than keep_ns behind the last to arrive, counts them and hands them to its `superseded`
+bookkeeping; every other message, and the order of what is handled, stay as they were. Pure: a fake
+zenoh session, the node's own inbox."""
 from __future__ import annotations
 
 import numpy as np
@@ -63,44 +64,52 @@ def _drain(node) -> None:
         node.dispatch(item)
 
 
-def test_a_backlog_of_real_time_poses_is_handled_as_its_newest(monkeypatch):
+def _poses(node, session, *ms_lockstep):
+    cb = session.callbacks[node.key("device/asap/pose")]
+    for ms, lockstep in ms_lockstep:
+        cb(_Sample(node.key("device/asap/pose"), _pose(ms, lockstep=lockstep)))
+
+
+def test_a_backlog_of_real_time_poses_is_cut_to_the_recent_past(monkeypatch):
     session = _Session()
     monkeypatch.setattr(node_mod.zconfig, "open_client", lambda connect=None, identity=None: session)
     node = node_mod.Node("controller")
     handled, dropped = [], []
     try:
         node.subscribe("device/asap/pose", lambda p: handled.append(("pose", p.seq)),
-                       newest=lambda p: not p.lockstep, superseded=lambda p: dropped.append(p.seq))
+                       droppable=lambda p: None if p.lockstep else p.stamp_ns, keep_ns=2_000_000,
+                       superseded=lambda p: dropped.append(p.seq))
         node.subscribe("device/laser/event", lambda e: handled.append(("event", e.stamp_ns // 1_000_000)))
-        pose_cb = session.callbacks[node.key("device/asap/pose")]
         event_cb = session.callbacks[node.key("device/laser/event")]
 
-        # the node was busy while four poses and an event came: the event is handled in its place,
-        # the poses before the newest are not
-        for ms in (1, 2):
-            pose_cb(_Sample(node.key("device/asap/pose"), _pose(ms, lockstep=False)))
+        # the node was busy while six poses and an event came: the poses more than 2 ms behind the last
+        # are dropped, the event is handled in its place
+        _poses(node, session, (1, False), (2, False))
         event_cb(_Sample(node.key("device/laser/event"), _event(2)))
-        for ms in (3, 4):
-            pose_cb(_Sample(node.key("device/asap/pose"), _pose(ms, lockstep=False)))
+        _poses(node, session, (3, False), (4, False), (5, False), (6, False))
         _drain(node)
-        assert handled == [("event", 2), ("pose", 4)]
+        assert handled == [("event", 2), ("pose", 4), ("pose", 5), ("pose", 6)]
         assert dropped == [1, 2, 3]
         assert node.stats["superseded"] == {"device/asap/pose": 3}
 
         # a node that keeps up drops nothing
         handled.clear()
-        for ms in (5, 6):
-            pose_cb(_Sample(node.key("device/asap/pose"), _pose(ms, lockstep=False)))
+        for ms in (7, 8, 12):
+            _poses(node, session, (ms, False))
             _drain(node)
-        assert handled == [("pose", 5), ("pose", 6)]
+        assert handled == [("pose", 7), ("pose", 8), ("pose", 12)]
 
         # lockstep poses are each handled, however many wait
         handled.clear()
-        for ms in (7, 8, 9):
-            pose_cb(_Sample(node.key("device/asap/pose"), _pose(ms, lockstep=True)))
+        _poses(node, session, (13, True), (14, True), (30, True))
         _drain(node)
-        assert handled == [("pose", 7), ("pose", 8), ("pose", 9)]
+        assert handled == [("pose", 13), ("pose", 14), ("pose", 30)]
+
+        # a reset sends the clock back: the new run's poses are not behind the old run's
+        handled.clear()
+        _poses(node, session, (40, False), (1, False), (2, False))
+        _drain(node)
+        assert handled == [("pose", 40), ("pose", 1), ("pose", 2)]
         assert node.stats["superseded"] == {"device/asap/pose": 3} and dropped == [1, 2, 3]
     finally:
         node.close()
-

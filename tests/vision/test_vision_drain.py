@@ -17,9 +17,11 @@ MS = 1_000_000
 class FakeNode:
     def __init__(self):
         self.handlers, self.events, self.stats, self.last_error = {}, deque(), {}, ""
+        self.droppable, self.keep_ns, self.superseded, self.published = {}, {}, {}, []
 
-    def subscribe(self, rel, cb):
+    def subscribe(self, rel, cb, droppable=None, keep_ns=0, superseded=None):
         self.handlers[rel] = cb
+        self.droppable[rel], self.keep_ns[rel], self.superseded[rel] = droppable, keep_ns, superseded
 
     def queryable(self, *_):
         pass
@@ -28,7 +30,7 @@ class FakeNode:
         pass
 
     def publish(self, rel, msg):
-        pass
+        self.published.append((rel, msg))
 
     def next_event(self, timeout_s):
         return self.events.popleft() if self.events else None
@@ -38,11 +40,11 @@ class FakeNode:
         self.handlers[rel](msg)
 
 
-def pose(stamp_ns: int) -> m.AsapPose:
+def pose(stamp_ns: int, lockstep: bool = True) -> m.AsapPose:
     return m.AsapPose(stamp_ns=stamp_ns, seq=stamp_ns // MS, platform_p_mm=np.zeros(3),
                       platform_q_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), handle_p_mm=np.zeros(3),
                       handle_q_xyzw=np.array([0.0, 0.0, 0.0, 1.0]), frame_seq=-1, frame_stamp_ns=0,
-                      lockstep=True, run_id=1, answer=True)
+                      lockstep=lockstep, run_id=1, answer=lockstep)
 
 
 def test_drain_waits_for_the_poses_that_close_the_last_frames_mean():
@@ -77,3 +79,31 @@ def test_drain_waits_for_a_frame_triggered_at_the_windows_end():
                         ("device/camera/right", frame(end, "right"))])
     vision.drain_until(end)
     assert vision.history.last_stamp_ns == end
+
+
+def test_in_real_time_a_pair_too_far_behind_is_dropped_whole():
+    """Real time: a frame more than two periods behind the newest of its camera is dropped unprocessed, and
+    its partner from the other camera with it; lockstep frames are never dropped (the controller waits
+    for each)."""
+    node = FakeNode()
+    vision = VisionNode(node, None)
+    left, right = "device/camera/left", "device/camera/right"
+    vision.on_pose(pose(10 * MS))
+    assert node.droppable[left](frame(33 * MS, "left")) is None    # lockstep: never dropped
+    vision.on_pose(pose(20 * MS, lockstep=False))
+    assert node.droppable[left](frame(33 * MS, "left")) == node.droppable[right](frame(33 * MS, "right")) == 33 * MS
+    assert node.keep_ns[left] == node.keep_ns[right] == 66_800_000
+
+    vision.on_pose(pose(70 * MS, lockstep=False))
+    node.handlers[left](frame(33 * MS, "left"))                    # its half waits for the right frame ...
+    node.superseded[right](frame(33 * MS, "right"))                # ... which fell too far behind
+    node.superseded[left](frame(66 * MS, "left"))                  # and trigger 2's left was overtaken too
+    node.handlers[right](frame(66 * MS, "right"))                  # its partner comes: dropped with it
+    assert not vision.pairs.pending["left"] and not vision.pairs.pending["right"]
+    assert node.stats["frames_dropped"] == 2
+    assert [msg.seq for rel, msg in node.published if rel == "vision/result"] == []
+
+    vision.on_pose(pose(100 * MS, lockstep=False))
+    node.handlers[left](frame(99 * MS, "left"))                    # the newest pair is processed
+    node.handlers[right](frame(99 * MS, "right"))
+    assert [msg.seq for rel, msg in node.published if rel == "vision/result"] == [3]

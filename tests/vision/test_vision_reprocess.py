@@ -78,7 +78,7 @@ class _NodeView:
     def __init__(self, bus: _Bus, lag: int = 0):
         self.bus, self.lag, self.stats, self.last_error = bus, lag, {}, ""
 
-    def subscribe(self, rel, cb):
+    def subscribe(self, rel, cb, **kw):
         self.bus.subs[rel].append((self, cb))
 
     def queryable(self, *_):
