@@ -88,7 +88,7 @@ class ControllerNode:
             # CPU) are dropped: working through them left the laser's events, and every shot, as far behind
             # (a fault at 0.5 s). Lockstep poses are each handled: the device waits for their answers.
             node.subscribe("device/asap/pose", self.on_pose, droppable=lambda p: None if p.lockstep else p.stamp_ns,
-                           keep_ns=POSE_KEEP_NS, superseded=self.on_superseded_pose)
+                           keep_ns=POSE_KEEP_NS)
             node.subscribe("device/laser/event", self.on_laser)
         node.subscribe("vision/result", self.on_vision)
         node.subscribe("tracker/pose", self.on_tracker)
@@ -117,6 +117,7 @@ class ControllerNode:
         self.frames: deque = deque()          # (seq, stamp) triggered, result not yet applied
         self.vision: dict[int, m.VisionResult] = {}
         self.tracker: dict[int, m.TrackerPose] = {}
+        self.last_tracker_seq = -1
         self.program_msg: m.ControllerProgram | None = None
         # programs sent for the new world may arrive before its first pose: they are kept
         self.queued: deque = getattr(self, "queued", deque())
@@ -141,13 +142,6 @@ class ControllerNode:
         self.core.on_laser_event(ev.stamp_ns, ev.target_id, ev.burn_id, fired=ev.fired, pulse_ns=ev.pulse_ns,
                                  refusals=tuple(ev.refusals))
         self.publish_state(force=True)
-
-    def on_superseded_pose(self, pose: m.AsapPose) -> None:
-        """A real-time pose dropped, too far behind: only the frame it triggered is kept, so that frame's
-        vision result is still applied."""
-        if pose.run_id == self.run_id and pose.stamp_ns > self.last_stamp and pose.frame_seq > self.last_frame_seq:
-            self.frames.append((pose.frame_seq, pose.frame_stamp_ns))
-            self.last_frame_seq = pose.frame_seq
 
     def on_program(self, msg: m.ControllerProgram) -> None:
         if msg.run_id in self.ended_runs:
@@ -308,48 +302,62 @@ class ControllerNode:
         self.publish_state(force=self.ticks % self.state_every == 0 or self.core.program_done)
 
     def apply_results(self, now_ns: int, lockstep: bool) -> None:
+        if not lockstep:
+            self._apply_as_they_come()
+            return
         tracking = self.program_msg is not None and self.program_msg.tracking
         while self.frames:
             seq, stamp = self.frames[0]
-            if lockstep:
-                if stamp + self.latency_ns > now_ns:
-                    break
-                need_tracker = tracking and "tracker" in self.present
-                deadline = time.monotonic() + self.result_timeout_s
+            if stamp + self.latency_ns > now_ns:
+                break
+            need_tracker = tracking and "tracker" in self.present
+            deadline = time.monotonic() + self.result_timeout_s
 
-                def arrived() -> bool:
-                    v = "vision" not in self.present or seq in self.vision or self._superseded(self.vision, seq)
-                    t = not need_tracker or seq in self.tracker or self._superseded(self.tracker, seq)
-                    return (v and t) or time.monotonic() > deadline
+            def arrived() -> bool:
+                v = "vision" not in self.present or seq in self.vision or self._superseded(self.vision, seq)
+                t = not need_tracker or seq in self.tracker or self._superseded(self.tracker, seq)
+                return (v and t) or time.monotonic() > deadline
 
-                if not self.pump(arrived, f"vision/tracker result {seq}"):
-                    return
-                if seq not in self.vision or (need_tracker and seq not in self.tracker):
-                    # a result that never comes (a process died, a message lost) must not stall the run;
-                    # the frame counts as invalid, so nothing fires on it
-                    self.node.stats["results_missing"] = self.node.stats.get("results_missing", 0) + 1
-            elif seq not in self.vision and seq not in self.tracker:
-                if not (self._superseded(self.vision, seq)
-                        or ("vision" not in self.present and self._superseded(self.tracker, seq))):
-                    break
-                # results leave in frame order, so a later frame's means this one's will not come
-                # (vision dropped it, behind in real time, or it was lost): waiting would stall them all
+            if not self.pump(arrived, f"vision/tracker result {seq}"):
+                return
+            if seq not in self.vision or (need_tracker and seq not in self.tracker):
+                # a result that never comes (a process died, a message lost) must not stall the run;
+                # the frame counts as invalid, so nothing fires on it
                 self.node.stats["results_missing"] = self.node.stats.get("results_missing", 0) + 1
             self.frames.popleft()
             v = self.vision.pop(seq, None)
             if v is not None:
-                self.core.on_vision(v.stamp_ns, v.beam_valid and v.calibrated, v.beam_mm, v.beam_reason,
-                                    v.tip_mm if v.tip_valid and v.calibrated else None)
-                for b in v.burns:       # in the frame's order, so one seed learns the same offsets
-                    if self.core.on_burn_seen(b.target_id, b.burn_mm):
-                        self.node.stats["burns_learnt"] = self.node.stats.get("burns_learnt", 0) + 1
+                self._apply_vision(v)
             t = self.tracker.pop(seq, None)
             if t is not None:
-                self.core.on_tracker(t.stamp_ns, t.T_3d, t.healthy)
+                self._apply_tracker(t)
         # results for frames we never saw triggered (a late join) are dropped
         for d in (self.vision, self.tracker):
             for k in [k for k in d if k < (self.frames[0][0] if self.frames else self.last_frame_seq + 1) - 60]:
                 d.pop(k)
+
+    def _apply_as_they_come(self) -> None:
+        """Real time: every result as it arrives, in its own stream's order. Vision and the tracker answer a
+        frame at their own pace, and each frame used to be taken when its first result came: the other
+        one's then never applied. A frame vision dropped (behind) gets no result, and holds up none."""
+        self.frames.clear()
+        for seq in sorted(self.vision):
+            self._apply_vision(self.vision.pop(seq))     # an older frame than the last applied is ignored
+        for seq in sorted(self.tracker):
+            t = self.tracker.pop(seq)
+            if seq > self.last_tracker_seq:
+                self._apply_tracker(t)
+
+    def _apply_vision(self, v: m.VisionResult) -> None:
+        self.core.on_vision(v.stamp_ns, v.beam_valid and v.calibrated, v.beam_mm, v.beam_reason,
+                            v.tip_mm if v.tip_valid and v.calibrated else None)
+        for b in v.burns:       # in the frame's order, so one seed learns the same offsets
+            if self.core.on_burn_seen(b.target_id, b.burn_mm):
+                self.node.stats["burns_learnt"] = self.node.stats.get("burns_learnt", 0) + 1
+
+    def _apply_tracker(self, t: m.TrackerPose) -> None:
+        self.last_tracker_seq = t.seq
+        self.core.on_tracker(t.stamp_ns, t.T_3d, t.healthy)
 
     def wants_arm(self) -> bool:
         msg = self.program_msg

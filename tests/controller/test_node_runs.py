@@ -91,36 +91,46 @@ def rt_pose(stamp_ms: int, lockstep: bool, frame_seq: int) -> m.AsapPose:
     return p
 
 
-def test_the_controller_keeps_the_frames_of_the_poses_it_drops():
-    """A real-time pose dropped too far behind keeps its frame trigger, so its vision result is still applied."""
-    c = ControllerNode(FakeNode(), {})
-    c.on_pose(rt_pose(1, lockstep=False, frame_seq=0))
-    c.on_superseded_pose(rt_pose(2, lockstep=False, frame_seq=1))
-    c.on_superseded_pose(rt_pose(3, lockstep=False, frame_seq=1))   # the same frame: once
-    c.on_pose(rt_pose(4, lockstep=False, frame_seq=2))
-    assert [seq for seq, _ in c.frames] == [0, 1, 2]
-    other_run = rt_pose(5, lockstep=False, frame_seq=3)
-    other_run.run_id = 2                                          # a reset's pose: the next tick's to take
-    c.on_superseded_pose(other_run)
-    assert [seq for seq, _ in c.frames] == [0, 1, 2]
+def vision_result(seq: int, stamp_ms: int) -> m.VisionResult:
+    return m.VisionResult(stamp_ns=stamp_ms * 1_000_000, seq=seq, beam_left_px=np.zeros(2), beam_right_px=np.zeros(2),
+                          beam_valid=False, beam_reason="not_found", beam_mm=np.zeros(3), tip_left_px=np.zeros(2),
+                          tip_right_px=np.zeros(2), tip_valid=False, tip_mm=np.zeros(3), calibrated=False,
+                          processing_ns=1, burns=[])
+
+
+def tracker_pose(seq: int, stamp_ms: int) -> m.TrackerPose:
+    return m.TrackerPose(stamp_ns=stamp_ms * 1_000_000, seq=seq, T_3d=np.eye(4), pose_2d=np.zeros(3), quality=1.0,
+                         lost=False, healthy=True, processing_ns=1)
 
 
 def test_in_real_time_a_frame_whose_result_will_not_come_does_not_stall_the_later_ones():
-    """Results leave vision in frame order: once a later frame's result is here, an earlier one's will not
-    come (dropped in real time, or lost), and the later results are applied instead of waiting forever."""
+    """Vision drops frames when it falls behind in real time: the later frames' results are applied
+    without waiting for the dropped ones'."""
     fake = FakeNode()
     c = ControllerNode(fake, {})
     c.present.add("vision")
-    c.on_pose(rt_pose(1, lockstep=False, frame_seq=0))
-    c.on_pose(rt_pose(34, lockstep=False, frame_seq=1))
-    c.on_pose(rt_pose(67, lockstep=False, frame_seq=2))
-    c.apply_results(67_000_000, lockstep=False)
-    assert [seq for seq, _ in c.frames] == [0, 1, 2]               # nothing came yet: they wait
-    c.on_vision(m.VisionResult(stamp_ns=67_000_000, seq=2, beam_left_px=np.zeros(2), beam_right_px=np.zeros(2),
-                               beam_valid=False, beam_reason="not_found", beam_mm=np.zeros(3),
-                               tip_left_px=np.zeros(2), tip_right_px=np.zeros(2), tip_valid=False,
-                               tip_mm=np.zeros(3), calibrated=False, processing_ns=1, burns=[]))
-    c.apply_results(68_000_000, lockstep=False)
+    for stamp_ms, seq in ((1, 0), (34, 1), (67, 2)):
+        c.on_pose(rt_pose(stamp_ms, lockstep=False, frame_seq=seq))
+    c.on_vision(vision_result(2, 67))
+    c.on_pose(rt_pose(68, lockstep=False, frame_seq=2))
     assert not c.frames and not c.vision
-    assert fake.stats["results_missing"] == 2
     assert c.core.inputs.frame_stamp == 67_000_000                 # frame 2's result was applied
+
+
+def test_in_real_time_the_tracker_result_after_the_vision_result_of_a_frame_is_applied():
+    """Vision and the tracker answer a frame at their own pace: in real time each result is applied as it
+    comes (the frame used to be taken with its first result, and the other result never applied)."""
+    fake = FakeNode()
+    c = ControllerNode(fake, {})
+    c.present.update({"vision", "tracker"})
+    c.on_pose(rt_pose(1, lockstep=False, frame_seq=0))
+    c.on_vision(vision_result(0, 1))
+    c.on_pose(rt_pose(2, lockstep=False, frame_seq=0))
+    assert c.core.inputs.frame_stamp == 1_000_000
+    c.on_tracker(tracker_pose(0, 1))
+    c.on_pose(rt_pose(3, lockstep=False, frame_seq=0))
+    assert c.core.inputs.tracker_stamp_ns == 1_000_000
+    c.on_tracker(tracker_pose(2, 67))
+    c.on_tracker(tracker_pose(1, 34))                              # out of order: the newer one stands
+    c.on_pose(rt_pose(68, lockstep=False, frame_seq=2))
+    assert c.core.inputs.tracker_stamp_ns == 67_000_000 and not c.tracker
