@@ -180,7 +180,8 @@ def format_report(r: Latency) -> str:
                      f"between two poses {r.worst_pose_gap_ms:.1f} ms")
     if r.frames:
         lines.append(f"frames with no vision result: {r.frames_unanswered} of {r.frames} "
-                     f"({100 * r.frames_unanswered / r.frames:.1f} %; in real time vision drops a pair two periods behind)")
+                     f"({100 * r.frames_unanswered / r.frames:.1f} %; in real time vision drops a pair two "
+                     f"periods behind)")
     lines.append(f"1 kHz deadline misses: {r.deadline_misses} of {r.poses} poses ({100 * r.miss_fraction:.2f} %; "
                  f"{r.goals_missing} never answered)")
     return "\n".join(lines)
