@@ -71,16 +71,22 @@ def test_out_file_until_sigterm(without_acl, endpoint, launch, tmp_path):
     la = launch(only=["recorder"], env={"MICRON_RECORD_OUT": str(out)})
     _wait_recorder(endpoint, tmp_path)
     stats = {}
+    others = [0]   # what the recorder records besides: its own heartbeats and statuses, vision/status
     with zenoh.open(zconfig.client_config(endpoint)) as s:
         sub = s.declare_subscriber(f"{NS}/recorder/status",
                                    lambda x: stats.update(msgpack.unpackb(x.payload.to_bytes())["stats"]))
+        every = s.declare_subscriber(f"{NS}/**", lambda x: others.__setitem__(
+            0, others[0] + (not str(x.key_expr).endswith("/device/asap/pose"))))
         for i in range(300):
             s.put(key("device/asap/pose"), pose(i * 1_000_000, i).encode())
         s.put(key("vision/status"), b"\xc1once")   # meets two of its subscriptions (vision/**, */status)
         deadline = time.monotonic() + 10
-        while stats.get("messages", 0) < 300 and time.monotonic() < deadline:
+        # every pose in: with the recorder's own heartbeats counted in the 300, it was stopped with poses
+        # still in flight (282 of 300 in a loaded CI run)
+        while stats.get("messages", 0) < 300 + others[0] and time.monotonic() < deadline:
             time.sleep(0.1)
         sub.undeclare()
+        every.undeclare()
     assert stats.get("file") == str(out) and stats["messages"] >= 300 and stats["bytes"] > 0, stats
     codes = la.stop()          # SIGTERM: the file gets its footer
     assert codes["recorder"] == 0, service_logs(tmp_path)
