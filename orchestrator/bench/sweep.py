@@ -21,6 +21,11 @@ GRID.yaml (every key optional but `scenarios`):
 Workers: a LocalCluster of `--workers` processes (one thread each: a rig is many processes already)
 by default, or an existing cluster (`--scheduler tcp://host:8786`, its workers started by
 `dask scheduler` / `dask worker`) whose workers run this package and see `--out`.
+
+Cores: local workers share the machine's cores out between them (`--cpus-per-worker`, by default
+cores // workers once there are two workers or more): each rig's processes run on its worker's cores
+only, so two rigs do not take turns on every core (and a worker's runs take the same wall time
+whatever the other worker runs). On a cluster, pin `dask worker` the cluster's way (taskset, cgroups).
 """
 from __future__ import annotations
 
@@ -124,9 +129,39 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def run_task(task: Task) -> dict:
+def plan_cpus(workers: int, per_worker: int | None, cpus: list[int] | None = None) -> dict[str, list[int]]:
+    """Local worker name -> the cores its rigs run on; {} for no pinning. `per_worker` None: an even
+    share once there are 2+ workers (1 worker keeps every core), 0: none."""
+    cpus = sorted(os.sched_getaffinity(0)) if cpus is None else list(cpus)
+    if per_worker is None:
+        per_worker = len(cpus) // workers if workers >= 2 else 0
+    if per_worker <= 0:
+        return {}
+    if per_worker * workers > len(cpus):
+        raise GridError(f"{workers} workers x {per_worker} cores need {per_worker * workers}; "
+                        f"this process may use {len(cpus)}")
+    return {str(i): cpus[i * per_worker:(i + 1) * per_worker] for i in range(workers)}
+
+
+def _pin(pins: dict[str, list[int]] | None) -> list[int] | None:
+    """Pin the calling thread, and so the session it starts (a child inherits its parent thread's
+    affinity), to this worker's cores."""
+    if not pins:
+        return None
+    from dask.distributed import get_worker
+    try:
+        cpus = pins.get(str(get_worker().name))
+    except ValueError:                     # not on a worker (called directly)
+        return None
+    if cpus:
+        os.sched_setaffinity(0, cpus)
+    return cpus
+
+
+def run_task(task: Task, pins: dict[str, list[int]] | None = None) -> dict:
     """One whole session in its own rig; runs on a Dask worker. Never raises: a failure is a result."""
     t0 = time.monotonic()
+    cpus = _pin(pins)
     out = Path(task.out)
     out.mkdir(parents=True, exist_ok=True)
     port = _free_port()
@@ -141,7 +176,7 @@ def run_task(task: Task) -> dict:
         argv += ["--pattern", task.pattern]
     argv += list(task.args)
     base = {"run_id": task.run_id, "cell": task.cell, "task": asdict(task), "host": socket.gethostname(),
-            "pid": os.getpid()}
+            "pid": os.getpid(), "cpus": cpus}
     try:
         proc = subprocess.run(argv, env=env, capture_output=True, text=True, timeout=task.timeout_s + 120,
                               stdin=subprocess.DEVNULL)
@@ -232,9 +267,12 @@ def _client(workers: int, scheduler: str | None):
     return Client(cluster), cluster
 
 
-def execute(tasks: list[Task], workers: int = 2, scheduler: str | None = None, resume: bool = False) -> dict[str, dict]:
+def execute(tasks: list[Task], workers: int = 2, scheduler: str | None = None, resume: bool = False,
+            cpus_per_worker: int | None = None) -> dict[str, dict]:
     """Run the tasks on Dask (a LocalCluster of `workers`, or the cluster at `scheduler`); every run's
-    record is written beside its files as it arrives. Returns run_id -> record, in no set order."""
+    record is written beside its files as it arrives. Returns run_id -> record, in no set order.
+    A local worker's rigs run on its share of the cores (`plan_cpus`)."""
+    pins = {} if scheduler else plan_cpus(workers, cpus_per_worker)
     records: dict[str, dict] = {}
     todo = []
     for t in tasks:
@@ -244,13 +282,14 @@ def execute(tasks: list[Task], workers: int = 2, scheduler: str | None = None, r
         else:
             todo.append(t)
     print(f"sweep: {len(tasks)} runs in {len({t.cell for t in tasks})} cells; {len(records)} kept from before, "
-          f"{len(todo)} to run on {scheduler or f'{workers} local workers'}", flush=True)
+          f"{len(todo)} to run on {scheduler or f'{workers} local workers'}"
+          + (f" (cores {', '.join(f'{n}: {c}' for n, c in pins.items())})" if pins else ""), flush=True)
     if not todo:
         return records
     from dask.distributed import as_completed
     client, cluster = _client(workers, scheduler)
     try:
-        futures = {client.submit(run_task, t, key=f"micron-run-{t.run_id}-{time.time_ns()}", pure=False): t
+        futures = {client.submit(run_task, t, pins, key=f"micron-run-{t.run_id}-{time.time_ns()}", pure=False): t
                    for t in todo}
         for fut in as_completed(futures):
             t = futures[fut]
@@ -284,7 +323,11 @@ def run_sweep(args: argparse.Namespace) -> int:
         return 2
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    records = execute(tasks, args.workers, args.scheduler, args.resume)
+    try:
+        records = execute(tasks, args.workers, args.scheduler, args.resume, args.cpus_per_worker)
+    except GridError as exc:
+        print(f"sweep: {exc}", file=sys.stderr)
+        return 2
     wall = time.monotonic() - t0
     ordered = [records[t.run_id] for t in tasks if t.run_id in records]
     md, rows = table(ordered, tasks)
@@ -308,6 +351,8 @@ def register(verbs) -> None:
     p = verbs.add_parser("sweep", help="a grid of sessions (scenarios x thresholds x variants x seeds) on Dask")
     p.add_argument("grid", help="the grid, YAML (see orchestrator/bench/sweep.py)")
     p.add_argument("--workers", type=int, default=2, help="local Dask worker processes (one rig each)")
+    p.add_argument("--cpus-per-worker", type=int, default=None,
+                   help="cores each local worker's rigs run on (default: an even share from 2 workers; 0: no pinning)")
     p.add_argument("--scheduler", default=None, help="an existing Dask scheduler's address (tcp://host:8786)")
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--resume", action="store_true", help="keep the runs under --out that completed before")

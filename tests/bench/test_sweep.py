@@ -90,3 +90,35 @@ def test_sweep_on_a_dask_cluster_resumes_and_reports_failures(tmp_path):
                 pr.wait(20)
             except subprocess.TimeoutExpired:
                 pr.kill()
+
+
+def test_cores_are_shared_out_between_local_workers():
+    assert sweep.plan_cpus(2, None, [0, 1]) == {"0": [0], "1": [1]}
+    assert sweep.plan_cpus(1, None, [0, 1]) == {}                  # one worker keeps every core
+    assert sweep.plan_cpus(2, 0, [0, 1, 2, 3]) == {}
+    assert sweep.plan_cpus(2, None, [0, 1, 2, 3, 4]) == {"0": [0, 1], "1": [2, 3]}
+    assert sweep.plan_cpus(1, 1, [3, 5]) == {"0": [3]}
+    with pytest.raises(sweep.GridError, match="need 4"):
+        sweep.plan_cpus(2, 2, [0, 1])
+
+
+def _child_cpus(pins):
+    """On a worker: pin as run_task does, then ask a child process (as the session is) where it may run."""
+    sweep._pin(pins)
+    out = subprocess.run([sys.executable, "-c", "import os; print(sorted(os.sched_getaffinity(0)))"],
+                         capture_output=True, text=True, check=True).stdout
+    return json.loads(out)
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two cores")
+def test_a_local_workers_session_runs_on_its_own_core():
+    from dask.distributed import Client, LocalCluster
+    cpus = sorted(os.sched_getaffinity(0))[:2]
+    pins = sweep.plan_cpus(2, 1, cpus)
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None) as cluster, \
+            Client(cluster) as client:
+        workers = sorted(client.scheduler_info()["workers"].items(), key=lambda aw: str(aw[1]["name"]))
+        got = [client.submit(_child_cpus, pins, workers=[addr], pure=False).result(timeout=60)
+               for addr, _ in workers]
+    assert got == [[cpus[0]], [cpus[1]]]
+    assert sweep._pin(pins) is None                               # not on a worker: nothing pinned
