@@ -22,10 +22,11 @@ Workers: a LocalCluster of `--workers` processes (one thread each: a rig is many
 by default, or an existing cluster (`--scheduler tcp://host:8786`, its workers started by
 `dask scheduler` / `dask worker`) whose workers run this package and see `--out`.
 
-Cores: local workers share the machine's cores out between them (`--cpus-per-worker`, by default
-cores // workers once there are two workers or more): each rig's processes run on its worker's cores
-only, so two rigs do not take turns on every core (and a worker's runs take the same wall time
-whatever the other worker runs). On a cluster, pin `dask worker` the cluster's way (taskset, cgroups).
+Cores: `--cpus-per-worker K` pins each local worker's rigs to K cores of their own (a session's
+processes inherit the pin), so two rigs never take turns on a core and a run's wall time does not
+depend on what the other worker runs. Off by default: on this 2-core machine, two unpinned workers
+finish a grid in 0.85x the time of two pinned ones (docs/performance.md), since a pinned rig's core
+idles while its lockstep waits. On a cluster, pin `dask worker` the cluster's way (taskset, cgroups).
 """
 from __future__ import annotations
 
@@ -129,12 +130,9 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def plan_cpus(workers: int, per_worker: int | None, cpus: list[int] | None = None) -> dict[str, list[int]]:
-    """Local worker name -> the cores its rigs run on; {} for no pinning. `per_worker` None: an even
-    share once there are 2+ workers (1 worker keeps every core), 0: none."""
+def plan_cpus(workers: int, per_worker: int, cpus: list[int] | None = None) -> dict[str, list[int]]:
+    """Local worker name -> the `per_worker` cores its rigs run on; {} (no pinning) for 0."""
     cpus = sorted(os.sched_getaffinity(0)) if cpus is None else list(cpus)
-    if per_worker is None:
-        per_worker = len(cpus) // workers if workers >= 2 else 0
     if per_worker <= 0:
         return {}
     if per_worker * workers > len(cpus):
@@ -268,10 +266,10 @@ def _client(workers: int, scheduler: str | None):
 
 
 def execute(tasks: list[Task], workers: int = 2, scheduler: str | None = None, resume: bool = False,
-            cpus_per_worker: int | None = None) -> dict[str, dict]:
+            cpus_per_worker: int = 0) -> dict[str, dict]:
     """Run the tasks on Dask (a LocalCluster of `workers`, or the cluster at `scheduler`); every run's
     record is written beside its files as it arrives. Returns run_id -> record, in no set order.
-    A local worker's rigs run on its share of the cores (`plan_cpus`)."""
+    With `cpus_per_worker`, a local worker's rigs run on cores of their own (`plan_cpus`)."""
     pins = {} if scheduler else plan_cpus(workers, cpus_per_worker)
     records: dict[str, dict] = {}
     todo = []
@@ -333,7 +331,8 @@ def run_sweep(args: argparse.Namespace) -> int:
     md, rows = table(ordered, tasks)
     failed = [{"run_id": r["run_id"], "why": r.get("why", "")} for r in ordered if r["status"] != "done"]
     summary = {"grid": str(Path(args.grid).resolve()), "runs": len(tasks), "done": len(ordered) - len(failed),
-               "failed": failed, "wall_s": wall, "workers": args.scheduler or args.workers, "cells": rows,
+               "failed": failed, "wall_s": wall, "workers": args.scheduler or args.workers,
+               "cpus_per_worker": args.cpus_per_worker, "cells": rows,
                "results": {r["run_id"]: r.get("result") for r in ordered if r["status"] == "done"}}
     (out / "sweep.json").write_text(json.dumps(summary, indent=2, default=float))
     text = f"# Sweep: {args.grid}\n\n{md}\n"
@@ -351,8 +350,8 @@ def register(verbs) -> None:
     p = verbs.add_parser("sweep", help="a grid of sessions (scenarios x thresholds x variants x seeds) on Dask")
     p.add_argument("grid", help="the grid, YAML (see orchestrator/bench/sweep.py)")
     p.add_argument("--workers", type=int, default=2, help="local Dask worker processes (one rig each)")
-    p.add_argument("--cpus-per-worker", type=int, default=None,
-                   help="cores each local worker's rigs run on (default: an even share from 2 workers; 0: no pinning)")
+    p.add_argument("--cpus-per-worker", type=int, default=0,
+                   help="pin each local worker's rigs to this many cores of their own (default 0: no pinning)")
     p.add_argument("--scheduler", default=None, help="an existing Dask scheduler's address (tcp://host:8786)")
     p.add_argument("--out", default="runs/sweep")
     p.add_argument("--resume", action="store_true", help="keep the runs under --out that completed before")

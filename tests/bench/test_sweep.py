@@ -93,10 +93,9 @@ def test_sweep_on_a_dask_cluster_resumes_and_reports_failures(tmp_path):
 
 
 def test_cores_are_shared_out_between_local_workers():
-    assert sweep.plan_cpus(2, None, [0, 1]) == {"0": [0], "1": [1]}
-    assert sweep.plan_cpus(1, None, [0, 1]) == {}                  # one worker keeps every core
-    assert sweep.plan_cpus(2, 0, [0, 1, 2, 3]) == {}
-    assert sweep.plan_cpus(2, None, [0, 1, 2, 3, 4]) == {"0": [0, 1], "1": [2, 3]}
+    assert sweep.plan_cpus(2, 1, [0, 1]) == {"0": [0], "1": [1]}
+    assert sweep.plan_cpus(2, 0, [0, 1, 2, 3]) == {}                # the default: no pinning
+    assert sweep.plan_cpus(2, 2, [0, 1, 2, 3, 4]) == {"0": [0, 1], "1": [2, 3]}
     assert sweep.plan_cpus(1, 1, [3, 5]) == {"0": [3]}
     with pytest.raises(sweep.GridError, match="need 4"):
         sweep.plan_cpus(2, 2, [0, 1])
