@@ -121,39 +121,15 @@ def test_calibration_from_rendered_frames():
     assert np.all(res.offset_std_mm < 0.015)
 
 
-def _beside_a_burn(seed: int, gap_mm: float, ang: float):
-    """The realistic rig's beam at rest gap_mm beside the burn it has just made (the frames of every
-    move off a target), its true pixel (distortion included) and the frames."""
-    from hardware_sim import render
-    from orchestrator.bench.simdata import NOMINAL_OFFSET_MM, settle
-    w = World.from_scenario("clamped", seed=seed, fidelity="realistic")
-    w.set_enabled(True)
-    A, d0 = w.aim_point_mm, w.neutral_beam_dir
-    rcm = float(np.linalg.norm(w.neutral_tip_mm - w.rcm_mm))
-
-    def go(x, y):
-        tip = A + np.array([x, y, 0.0]) - 3.0 * d0
-        w.set_goal(tip, tip - rcm * d0, NOMINAL_OFFSET_MM)
-        settle(w, 400)
-    go(0.0, 0.0)
-    w.set_laser_armed(True)
-    w.request_fire()
-    w.run(60)
-    w.set_laser_armed(False)
-    go(gap_mm * np.cos(ang), gap_mm * np.sin(ang))
-    hit = np.asarray(w.truth().beam_hit_mm)[None]
-    dist = w.params.realism.distortion
-    truth = [render.distort_points(w.cameras[ci], dist, ci, w.cameras[ci].project(hit)).reshape(2) for ci in (0, 1)]
-    return w.render_pair(), truth
-
 
 def test_beam_beside_a_fresh_burn_is_steady_and_centred():
     # A burn covering part of the spot used to switch the centre from the centroid to a Gaussian fit
-    # with a free sigma, behind gates: 1 DN of fresh noise moved it by up to 3.3 px, and it was 0.5-4.5
-    # px from the truth (this test's cases; 0.23-1.3 px and at most 0.08 px now).
+    # with a free sigma, behind gates: on seeds 1-10 (`python -m orchestrator.bench.burn_beam_bench`) 1 DN
+    # of fresh noise moved it by up to 3.7 px (now 0.11), and it was up to 5.3 px from the truth (now 1.5).
+    from orchestrator.bench.burn_beam_bench import beside_a_burn
     rng = np.random.default_rng(4)
     for seed, gap_mm in ((1, 0.14), (1, 0.20), (2, 0.18), (3, 0.14)):
-        frames, truth = _beside_a_burn(seed, gap_mm, rng.uniform(0, 2 * np.pi))
+        frames, truth = beside_a_burn(seed, gap_mm, rng.uniform(0, 2 * np.pi))
         for img, uv in zip(frames, truth):
             b = detect_beam(img)
             assert b.valid, b
