@@ -8,6 +8,8 @@ beam and is left out of the spot's centre. Per seed: a clamped realistic World f
 the beam settles at each gap from the burn (a seeded direction) and each camera's frame is searched
 on its own and with fresh noise added. The truth is the beam's hit projected through the true camera
 and the rig's lens distortion; the beam is at rest, so no latency or blur enters it.
+docs/fidelity.md ("The beam beside a fresh burn") has what it measured, and a change it measured that
+did not land.
 """
 from __future__ import annotations
 

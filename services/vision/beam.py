@@ -31,9 +31,6 @@ class BeamParams:
     occluder_max_chroma: float = 40.0 # surface brightness carry no beam light and are left out
     low_albedo_fraction: float = 0.75 # so are pixels whose green+blue is below this share of the
                                       # surrounding surface's (vessels: they dim the spot)
-    fit_sigma_px: float = 0.0         # a partly hidden spot's Gaussian fit: its fixed sigma (0: sigma_px)
-    fit_full_hidden: float = 0.1      # ... and the hidden share of the 2-sigma disc from which it
-                                      # counts fully (below, in proportion)
 
 
 @dataclass
@@ -267,11 +264,8 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
     radially decreasing spot, so it is unbiased and ignores texture outside the core. Occluders
     (the tool's tip) and low-albedo surface (vessels, burns) reflect little or none of the beam
     and are left out; when they cover part of the core, a Gaussian fit to the remaining pixels
-    (Guo's weighted log-parabola with the spot's sigma fixed: linear, fast) pulls the centre from
-    the centroid, which the missing part would otherwise drag away, in proportion to the hidden
-    share. It used to replace the centroid outright, behind gates on its shift and its fitted
-    sigma: on the realistic rig 1 DN of fresh noise then moved the centre by up to 5 px (a gate
-    flipping), and the free sigma made the fit itself ill-conditioned on a half-hidden spot.
+    (Guo's weighted log-parabola: linear, fast) replaces the centroid, which the missing part
+    would otherwise pull away.
     """
     h, w = image_bgr.shape[:2]
     sig = P.sigma_px
@@ -316,35 +310,28 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
         u, v = nu, nv
         if moved < 0.5:  # re-centring the window by less changes nothing that matters
             break
-    rr = np.hypot(uu - u, vv - v)
-    disc = rr < 2.0 * sig
-    hidden = disc & occluder
+    hidden = (np.hypot(uu - u, vv - v) < 2.0 * sig) & occluder
     if hidden.any():
-        sel = core & (rr < 2.5 * sig) & (excess > 0.2 * contrast)
-        fit = _gauss_centre_fixed(uu, vv, excess, sel, u, v, P.fit_sigma_px or sig)
+        sel = core & (np.hypot(uu - u, vv - v) < 2.5 * sig) & (excess > 0.2 * contrast)
+        fit = _gauss_centre(uu, vv, excess, sel, u, v)
         if fit is not None:
-            # No switch: the fit's pull grows with the hidden share and is held to one sigma, so a pixel
-            # crossing a threshold moves the centre a little, not from the centroid to the fit.
-            du, dv = fit[0] - u, fit[1] - v
-            step = float(np.hypot(du, dv))
-            k = min(1.0, float(np.count_nonzero(hidden)) / (P.fit_full_hidden * float(np.count_nonzero(disc))))
-            if step > sig:
-                k *= sig / step
-            u, v = u + k * du, v + k * dv
+            fu, fv, fsig = fit
+            if np.hypot(fu - u, fv - v) < sig and 0.5 * sig < fsig < 2.0 * sig:
+                u, v = fu, fv
     return float(u), float(v), contrast, area
 
 
-def _gauss_centre_fixed(uu, vv, excess, sel, u, v, sigma_px: float):
-    """Centre of an isotropic Gaussian of known sigma fitted to excess[sel]: Guo's log-parabola with
-    its curvature fixed, so three linear unknowns (height and centre). A free curvature is what made
-    the fit ill-conditioned on a partly hidden spot. None if there are too few pixels."""
+def _gauss_centre(uu, vv, excess, sel, u, v):
+    """Centre and sigma of an isotropic Gaussian fitted to excess[sel] (Guo 2011: ln y is a
+    parabola, least squares weighted by y^2). None if the fit is degenerate."""
     y = excess[sel].astype(np.float64)
     if y.size < 8:
         return None
     x1 = uu[sel] - u
     x2 = vv[sel] - v
-    s2 = float(sigma_px) ** 2
-    A = np.column_stack([np.ones_like(y), x1, x2]) * y[:, None]
-    b = (np.log(y) + (x1 * x1 + x2 * x2) / (2.0 * s2)) * y
-    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
-    return u + coef[1] * s2, v + coef[2] * s2
+    A = np.column_stack([np.ones_like(y), x1, x2, x1 * x1 + x2 * x2]) * y[:, None]
+    coef, *_ = np.linalg.lstsq(A, np.log(y) * y, rcond=None)
+    d = coef[3]
+    if not d < 0:
+        return None
+    return u - coef[1] / (2 * d), v - coef[2] / (2 * d), float(np.sqrt(-1.0 / (2 * d)))

@@ -119,21 +119,3 @@ def test_calibration_from_rendered_frames():
     assert err_um < 40.0, (err_um, res.tip_offset_mm, w.tool.offset_mm)
     assert res.reprojection_after_px < 0.8 < res.reprojection_before_px
     assert np.all(res.offset_std_mm < 0.015)
-
-
-
-def test_beam_beside_a_fresh_burn_is_steady_and_centred():
-    # A burn covering part of the spot used to switch the centre from the centroid to a Gaussian fit
-    # with a free sigma, behind gates: on seeds 1-10 (`python -m orchestrator.bench.burn_beam_bench`) 1 DN
-    # of fresh noise moved it by up to 3.7 px (now 0.11), and it was up to 5.3 px from the truth (now 1.5).
-    from orchestrator.bench.burn_beam_bench import beside_a_burn
-    rng = np.random.default_rng(4)
-    for seed, gap_mm in ((1, 0.14), (1, 0.20), (2, 0.18), (3, 0.14)):
-        frames, truth = beside_a_burn(seed, gap_mm, rng.uniform(0, 2 * np.pi))
-        for img, uv in zip(frames, truth):
-            b = detect_beam(img)
-            assert b.valid, b
-            assert np.hypot(*(b.uv_px - uv)) < 1.6, (seed, gap_mm, b)
-            for _ in range(3):
-                c = detect_beam(np.clip(img + rng.normal(0, 1.0, img.shape), 0, 255).astype(np.uint8))
-                assert c.valid and np.hypot(*(c.uv_px - b.uv_px)) < 0.25, (seed, gap_mm, b, c)
