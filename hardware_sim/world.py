@@ -427,12 +427,17 @@ class World:
         if not burns:
             return [], np.zeros((0, 2))
         X = np.array([pose.to_world(b.center_eye_mm) for b in burns])
-        cam = self.cameras[0]
-        uv = cam.project(X)
+        return [int(b.burn_id) for b in burns], self.image_px(0, X)
+
+    def image_px(self, ci: int, X_mm) -> np.ndarray:
+        """Where camera ci's image shows ASAP points X_mm (N, 3): the true camera and, on a rig that
+        has it, the lens distortion. (N, 2) pixels; for scoring, tests and benches."""
+        cam = self.cameras[ci]
+        uv = cam.project(np.asarray(X_mm, float).reshape(-1, 3))
         dist = self.params.realism.distortion
         if dist.enabled:
-            uv = distort_points(cam, dist, 0, uv)
-        return [int(b.burn_id) for b in burns], np.asarray(uv, float).reshape(-1, 2)
+            uv = distort_points(cam, dist, ci, uv)
+        return np.asarray(uv, float).reshape(-1, 2)
 
     def postop_image(self, half_extent_mm: float = 4.0, mm_per_px: float | None = None,
                      centre_uv_mm=None) -> tuple[np.ndarray, PostopMapping]:

@@ -17,7 +17,6 @@ import argparse
 
 import numpy as np
 
-from hardware_sim import render
 from hardware_sim.world import World
 from orchestrator.bench.simdata import NOMINAL_OFFSET_MM, settle
 from services.vision.beam import detect_beam
@@ -41,10 +40,8 @@ def beside_a_burn(seed: int, gap_mm: float, angle_rad: float, standoff_mm: float
     w.run(60)                      # the 20 ms pulse and the burn's smear
     w.set_laser_armed(False)
     go(gap_mm * np.cos(angle_rad), gap_mm * np.sin(angle_rad))
-    hit = np.asarray(w.truth().beam_hit_mm)[None]
-    dist = w.params.realism.distortion
-    truth = [render.distort_points(w.cameras[ci], dist, ci, w.cameras[ci].project(hit)).reshape(2) for ci in (0, 1)]
-    return w.render_pair(), truth
+    hit = w.truth().beam_hit_mm
+    return w.render_pair(), [w.image_px(ci, hit)[0] for ci in (0, 1)]
 
 
 def run(seeds: int = 10, gaps_mm=(0.14, 0.16, 0.18, 0.20), noise_dn: float = 1.0, draws: int = 4) -> dict:

@@ -282,26 +282,20 @@ def scan_data(scenario: str = "clamped", seed: int = 1, fidelity: str = "realist
         tick()        # the last frames' pose windows
     return {"history": vis.history, "start_ns": start, "end_ns": a.stamp_ns, "truth": truth,
             "true_offset_mm": w.tool.offset_mm.copy(), "true_beam_axis": w.tool.beam_axis.copy(),
-            "cameras": [c for c in w.cameras], "world": w}
+            "world": w}
 
 
 def scan_report(d: dict) -> dict:
     """The calibration on the scan, and the errors entering it, against the truth."""
-    from hardware_sim import render
     hist = d["history"]
     cal, rep = hist.calibrate(d["start_ns"], d["end_ns"], 1)
     stamps = rep["tip_px"]["stamp_ns"]
     w = d["world"]
-    rz = w.params.realism
     det, lag = [], []
     for k, st in enumerate(stamps):
         t = d["truth"][st]
         for ci, side in enumerate(("left", "right")):
-            cam = d["cameras"][ci]
-            uv = cam.project(t["tip_shown_mm"][None])
-            if rz.distortion.enabled:
-                uv = render.distort_points(cam, rz.distortion, ci, uv)
-            det.append(np.asarray(rep["tip_px"][side][k]) - uv[0])
+            det.append(np.asarray(rep["tip_px"][side][k]) - w.image_px(ci, t["tip_shown_mm"])[0])
         pose = hist.mean_poses.get(st)
         if pose is not None:
             lag.append(np.linalg.norm(pose[0] + pose[1] @ d["true_offset_mm"] - t["tip_shown_mm"]) * 1e3)
