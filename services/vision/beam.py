@@ -31,6 +31,8 @@ class BeamParams:
     occluder_max_chroma: float = 40.0 # surface brightness carry no beam light and are left out
     low_albedo_fraction: float = 0.75 # so are pixels whose green+blue is below this share of the
                                       # surrounding surface's (vessels: they dim the spot)
+    occluded_full_share: float = 0.05 # dark grey hiding this share of the spot's 2-sigma disc (or
+                                      # more) hands its centre fully to the fixed-sigma fit
 
 
 @dataclass
@@ -265,7 +267,11 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
     (the tool's tip) and low-albedo surface (vessels, burns) reflect little or none of the beam
     and are left out; when they cover part of the core, a Gaussian fit to the remaining pixels
     (Guo's weighted log-parabola: linear, fast) replaces the centroid, which the missing part
-    would otherwise pull away.
+    would otherwise pull away. That fit has a free sigma and is kept only behind gates (its shift,
+    its sigma), which suits a vessel's dimming. A dark grey occluder (a fresh burn, the tool) can
+    hide half the spot; there the free fit is ill-conditioned and its gates flip under a DN of
+    noise, so the centre moves, in proportion to the share hidden, to a fit with the spot's sigma
+    fixed (three linear unknowns), held to one sigma: no switch.
     """
     h, w = image_bgr.shape[:2]
     sig = P.sigma_px
@@ -281,7 +287,8 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
         red = _redness(patch)
         hi = cv2.max(cv2.max(patch[..., 0], patch[..., 1]), patch[..., 2])
         lo = cv2.min(cv2.min(patch[..., 0], patch[..., 1]), patch[..., 2])
-        occluder = (hi < P.occluder_fraction * bright) & (cv2.subtract(hi, lo) <= P.occluder_max_chroma)
+        occluder_dark = (hi < P.occluder_fraction * bright) & (cv2.subtract(hi, lo) <= P.occluder_max_chroma)
+        occluder = occluder_dark.copy()
         gy, gx = _grid(r1 - r0, c1 - c0)
         uu, vv = gx + np.float32(c0), gy + np.float32(r0)
         rr = np.hypot(uu - u, vv - v)
@@ -310,15 +317,28 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
         u, v = nu, nv
         if moved < 0.5:  # re-centring the window by less changes nothing that matters
             break
-    hidden = (np.hypot(uu - u, vv - v) < 2.0 * sig) & occluder
-    if hidden.any():
-        sel = core & (np.hypot(uu - u, vv - v) < 2.5 * sig) & (excess > 0.2 * contrast)
-        fit = _gauss_centre(uu, vv, excess, sel, u, v)
-        if fit is not None:
-            fu, fv, fsig = fit
-            if np.hypot(fu - u, fv - v) < sig and 0.5 * sig < fsig < 2.0 * sig:
-                u, v = fu, fv
-    return float(u), float(v), contrast, area
+    rr = np.hypot(uu - u, vv - v)
+    disc = rr < 2.0 * sig
+    if not (disc & occluder).any():
+        return float(u), float(v), contrast, area
+    sel = core & (rr < 2.5 * sig) & (excess > 0.2 * contrast)
+    cu, cv = u, v
+    fit = _gauss_centre(uu, vv, excess, sel, u, v)
+    if fit is not None:
+        fu, fv, fsig = fit
+        if np.hypot(fu - u, fv - v) < sig and 0.5 * sig < fsig < 2.0 * sig:
+            cu, cv = fu, fv
+    dark = disc & occluder_dark
+    if dark.any():
+        fixed = _gauss_centre_fixed(uu, vv, excess, sel, u, v, sig)
+        if fixed is not None:
+            du, dv = fixed[0] - u, fixed[1] - v
+            step = float(np.hypot(du, dv))
+            if step > sig:
+                du, dv = du * sig / step, dv * sig / step
+            k = min(1.0, float(np.count_nonzero(dark)) / (P.occluded_full_share * float(np.count_nonzero(disc))))
+            cu, cv = (1.0 - k) * cu + k * (u + du), (1.0 - k) * cv + k * (v + dv)
+    return float(cu), float(cv), contrast, area
 
 
 def _gauss_centre(uu, vv, excess, sel, u, v):
@@ -335,3 +355,19 @@ def _gauss_centre(uu, vv, excess, sel, u, v):
     if not d < 0:
         return None
     return u - coef[1] / (2 * d), v - coef[2] / (2 * d), float(np.sqrt(-1.0 / (2 * d)))
+
+
+def _gauss_centre_fixed(uu, vv, excess, sel, u, v, sigma_px: float):
+    """Centre of an isotropic Gaussian of known sigma fitted to excess[sel]: Guo's log-parabola with
+    its curvature fixed, so three linear unknowns (height and centre), well conditioned on a spot
+    half hidden. None if there are too few pixels."""
+    y = excess[sel].astype(np.float64)
+    if y.size < 8:
+        return None
+    x1 = uu[sel] - u
+    x2 = vv[sel] - v
+    s2 = float(sigma_px) ** 2
+    A = np.column_stack([np.ones_like(y), x1, x2]) * y[:, None]
+    b = (np.log(y) + (x1 * x1 + x2 * x2) / (2.0 * s2)) * y
+    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
+    return u + coef[1] * s2, v + coef[2] * s2
