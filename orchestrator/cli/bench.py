@@ -18,8 +18,8 @@ PHANTOM = (("phantom", 100, 1.0),)
 
 
 def _completed(run_dir: Path) -> dict | None:
-    from orchestrator import paper, report
     """A run's result when it completed (session.json says done, result.json validates), else None."""
+    from orchestrator import report
     try:
         status = json.loads((run_dir / "session.json").read_text()).get("status")
         result = json.loads((run_dir / "result.json").read_text())
@@ -47,6 +47,7 @@ def run_dir(out: Path, scenario: str, threshold, rate, seed: int, algorithm: str
 
 def _on_dask(args: argparse.Namespace, settings, out: Path) -> tuple[list, list]:
     """The table's sessions as a sweep's tasks (the same runs, seeds and folders), on Dask workers."""
+    from orchestrator import paper
     from orchestrator.bench import sweep
     env = {k: os.environ[k] for k in ("MICRON_SESSION_CONFIG",) if k in os.environ}
     rig = ["--fidelity", args.fidelity] + (["--without", *args.without] if args.without else [])

@@ -188,3 +188,28 @@ def test_table1_puts_the_papers_algorithm_beside_ours_per_setting():
     _, alone = table1(ours)
     assert [r["algorithm"] for r in alone["rows"]][:2] == ["micron", "micron"]
     assert alone["rows"][1]["label"] == "clamped, 50 µm"
+
+
+def test_bench_table1_on_workers_writes_the_table(tmp_path, monkeypatch):
+    # `micron bench table1 --workers N`: the sessions are a sweep's tasks (stood in for here); the table
+    # is written from their records (this path once ran 24 sessions and then failed on a NameError)
+    from orchestrator.bench import sweep
+    from orchestrator.cli.app import build_parser
+    seen = []
+
+    def execute(tasks, workers, scheduler, resume):
+        seen.extend(tasks)
+        return {t.run_id: ({"status": "failed", "why": "timeout"} if t.scenario == "manual" and t.seed == 2 else
+                           {"status": "done", "result": _trial(scenario=t.scenario, threshold_um=t.threshold_um,
+                                                               rate_hz=t.rate_hz, seed=t.seed)})
+                for t in tasks}
+    monkeypatch.setattr(sweep, "execute", execute)
+    args = build_parser().parse_args(["bench", "table1", "--algorithm", "micron", "--trials", "2", "--workers", "2",
+                                      "--only", "clamped_50um", "handheld_manual_1.0hz", "--out", str(tmp_path)])
+    assert args.func(args) == 1                       # one run failed: the table says so
+    assert sorted((t.scenario, t.seed) for t in seen) == [("clamped", 1), ("clamped", 2), ("manual", 1), ("manual", 2)]
+    tab = json.loads((tmp_path / "table1.json").read_text())
+    rows = {r["setting"]: r for r in tab["rows"]}
+    assert rows["clamped_50um"]["trials"] == 2 and rows["handheld_manual_1.0hz"]["trials"] == 1
+    assert tab["failed"] == [{"scenario": "manual", "threshold_um": 100.0, "rate_hz": 1.0, "seed": 2, "why": "timeout"}]
+    assert "Failed runs:" in (tmp_path / "table1.md").read_text() and (tmp_path / "fig8.png").is_file()
