@@ -44,22 +44,27 @@ def _aggregate(values: list[float]) -> dict[str, float | int | None]:
     return {"mean": float(np.mean(values)), "spread": spread, "n": len(values)}
 
 
+SOURCES = ("summary", "image_summary", "photo_summary")
+
+
 def table1(results: Iterable[Mapping[str, Any]], source: str = "summary") -> tuple[str, dict[str, Any]]:
     """Aggregate trials per setting: the mean over trials of each trial's mean, std, max error and
     time, with the spread (sample standard deviation across trials), beside the paper's Table I.
-    `source` is "summary" (true burns) or "image_summary" (image analysis, as the paper scored).
+    `source` is "summary" (true burns), "image_summary" (image analysis of the slide as scanned) or
+    "photo_summary" (the post-operative photograph registered from what it shows, as the paper's lab
+    scored; its time is the treatment's).
     Every paper row is listed (ours empty where no trial ran), then settings the paper lacks. Trials
     of several algorithms (result["algorithm"]; older results are micron's) get one row each per
     setting, side by side, with the algorithm in the label."""
-    if source not in ("summary", "image_summary"):
-        raise ResultError(f"source must be 'summary' or 'image_summary', got {source!r}")
+    if source not in SOURCES:
+        raise ResultError(f"source must be one of {', '.join(SOURCES)}, got {source!r}")
     groups: dict[tuple[str, str], list[Mapping[str, Any]]] = {}
     algorithms: set[str] = set()
     for r in results:
         validate_result(r)
         algorithms.add(algorithm_of(r))
-        if r[source] is not None:
-            groups.setdefault((setting_of(r), algorithm_of(r)), []).append(r[source])
+        if r.get(source) is not None:
+            groups.setdefault((setting_of(r), algorithm_of(r)), []).append({"time_s": r["summary"]["time_s"], **r[source]})
     algos = [a for a in ALGORITHMS if a in algorithms] + sorted(algorithms - set(ALGORITHMS)) or ["micron"]
     settings = [row.setting for row in PAPER_TABLE1] + sorted({k for k, _ in groups if k not in PAPER_BY_SETTING})
     rows = []
@@ -135,7 +140,7 @@ def fig8_png(table_json: Mapping[str, Any], path: str | Path) -> Path:
     ax.set_xticks(x)
     ax.set_xticklabels([r["label"] for r in rows], rotation=30, ha="right", fontsize=8)
     ax.set_ylabel("average error (µm), bars: std")
-    src = "true burns" if table_json.get("source") == "summary" else "image analysis"
+    src = {"summary": "true burns", "photo_summary": "photograph"}.get(table_json.get("source"), "image analysis")
     ax.set_title(f"Average error per setting (ours: {src})")
     ax.legend()
     fig.tight_layout()

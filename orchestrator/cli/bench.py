@@ -112,7 +112,9 @@ def run_table(args: argparse.Namespace) -> int:
             view.end_run()
     md, table = table1.table1(results)
     md_img, table_img = table1.table1(results, source="image_summary")
+    md_photo, table_photo = table1.table1(results, source="photo_summary")
     table["image_analysis"] = table_img
+    table["photograph"] = table_photo
     table["failed"] = failed
     table["trials"] = args.trials
     table["wall_s"] = time.monotonic() - t0
@@ -122,7 +124,9 @@ def run_table(args: argparse.Namespace) -> int:
     text = (f"# Table I, reproduced ({table['fidelity']} rig, {' and '.join(algos)} algorithm{'s' if len(algos) > 1 else ''}, "
             f"{args.trials} trials per setting, seeds {args.seed0}..{args.seed0 + args.trials - 1})\n\n"
             "## Errors from the true burn centres\n\n" + md + "\n\n## Errors from the post-operative image analysis "
-            "(ellipse fit and k-means, as the paper scored)\n\n" + md_img + "\n")
+            "(ellipse fit and k-means, as the paper scored)\n\n" + md_img + "\n\n## Errors from the post-operative "
+            "photograph (the left camera's view, registered through the software's own cameras and plane, not handed "
+            "over registered; burns by ellipse fit and k-means, as the paper's lab scored)\n\n" + md_photo + "\n")
     if failed:
         text += "\nFailed runs:\n" + "\n".join(f"- {f}" for f in failed) + "\n"
     (out / "table1.md").write_text(text)

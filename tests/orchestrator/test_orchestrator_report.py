@@ -200,8 +200,10 @@ def test_bench_table1_on_workers_writes_the_table(tmp_path, monkeypatch):
     def execute(tasks, workers, scheduler, resume):
         seen.extend(tasks)
         return {t.run_id: ({"status": "failed", "why": "timeout"} if t.scenario == "manual" and t.seed == 2 else
-                           {"status": "done", "result": _trial(scenario=t.scenario, threshold_um=t.threshold_um,
-                                                               rate_hz=t.rate_hz, seed=t.seed)})
+                           {"status": "done", "result": {**_trial(scenario=t.scenario, threshold_um=t.threshold_um,
+                                                                  rate_hz=t.rate_hz, seed=t.seed),
+                                                           "photo_summary": {"planned": 32, "burnt": 31, "mean_um": 20.0 + t.seed,
+                                                                             "std_um": 5.0, "max_um": 40.0}}})
                 for t in tasks}
     monkeypatch.setattr(sweep, "execute", execute)
     args = build_parser().parse_args(["bench", "table1", "--algorithm", "micron", "--trials", "2", "--workers", "2",
@@ -213,3 +215,8 @@ def test_bench_table1_on_workers_writes_the_table(tmp_path, monkeypatch):
     assert rows["clamped_50um"]["trials"] == 2 and rows["handheld_manual_1.0hz"]["trials"] == 1
     assert tab["failed"] == [{"scenario": "manual", "threshold_um": 100.0, "rate_hz": 1.0, "seed": 2, "why": "timeout"}]
     assert "Failed runs:" in (tmp_path / "table1.md").read_text() and (tmp_path / "fig8.png").is_file()
+    # the photograph's errors (as the paper's lab scored) beside the truth's, with the treatment's time
+    photo = {r["setting"]: r for r in tab["photograph"]["rows"]}["clamped_50um"]["ours"]
+    assert photo["mean_um"]["mean"] == pytest.approx(21.5) and photo["time_s"]["mean"] == pytest.approx(24.0)
+    assert "| clamped, 50 µm | 2 | 62/64 | 21.5 ± 0.7 (26) | 5.0 ± 0.0 (13) | 40.0 ± 0.0 (73) | 24.0 ± 0.0 (24.2) |" \
+        in (tmp_path / "table1.md").read_text().split("post-operative photograph")[1]
