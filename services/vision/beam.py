@@ -330,7 +330,7 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
             cu, cv = fu, fv
     dark = disc & occluder_dark
     if dark.any():
-        fixed = _gauss_centre_fixed(uu, vv, excess, sel, u, v, sig)
+        fixed = _gauss_centre(uu, vv, excess, sel, u, v, sigma_px=sig)
         if fixed is not None:
             du, dv = fixed[0] - u, fixed[1] - v
             step = float(np.hypot(du, dv))
@@ -341,33 +341,24 @@ def _refine_beam(image_bgr: np.ndarray, u0: float, v0: float, P: BeamParams, bri
     return float(cu), float(cv), contrast, area
 
 
-def _gauss_centre(uu, vv, excess, sel, u, v):
+def _gauss_centre(uu, vv, excess, sel, u, v, sigma_px: float | None = None):
     """Centre and sigma of an isotropic Gaussian fitted to excess[sel] (Guo 2011: ln y is a
-    parabola, least squares weighted by y^2). None if the fit is degenerate."""
+    parabola, least squares weighted by y^2). With sigma_px given, its curvature is fixed: three
+    linear unknowns (height and centre), well conditioned on a spot half hidden. None if there are
+    too few pixels or the fit is degenerate."""
     y = excess[sel].astype(np.float64)
     if y.size < 8:
         return None
     x1 = uu[sel] - u
     x2 = vv[sel] - v
+    if sigma_px is not None:
+        s2 = float(sigma_px) ** 2
+        A = np.column_stack([np.ones_like(y), x1, x2]) * y[:, None]
+        coef, *_ = np.linalg.lstsq(A, (np.log(y) + (x1 * x1 + x2 * x2) / (2.0 * s2)) * y, rcond=None)
+        return u + coef[1] * s2, v + coef[2] * s2, float(sigma_px)
     A = np.column_stack([np.ones_like(y), x1, x2, x1 * x1 + x2 * x2]) * y[:, None]
     coef, *_ = np.linalg.lstsq(A, np.log(y) * y, rcond=None)
     d = coef[3]
     if not d < 0:
         return None
     return u - coef[1] / (2 * d), v - coef[2] / (2 * d), float(np.sqrt(-1.0 / (2 * d)))
-
-
-def _gauss_centre_fixed(uu, vv, excess, sel, u, v, sigma_px: float):
-    """Centre of an isotropic Gaussian of known sigma fitted to excess[sel]: Guo's log-parabola with
-    its curvature fixed, so three linear unknowns (height and centre), well conditioned on a spot
-    half hidden. None if there are too few pixels."""
-    y = excess[sel].astype(np.float64)
-    if y.size < 8:
-        return None
-    x1 = uu[sel] - u
-    x2 = vv[sel] - v
-    s2 = float(sigma_px) ** 2
-    A = np.column_stack([np.ones_like(y), x1, x2]) * y[:, None]
-    b = (np.log(y) + (x1 * x1 + x2 * x2) / (2.0 * s2)) * y
-    coef, *_ = np.linalg.lstsq(A, b, rcond=None)
-    return u + coef[1] * s2, v + coef[2] * s2
