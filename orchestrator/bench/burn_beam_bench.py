@@ -8,8 +8,8 @@ beam and is left out of the spot's centre. Per seed: a clamped realistic World f
 the beam settles at each gap from the burn (a seeded direction) and each camera's frame is searched
 on its own and with fresh noise added. The truth is the beam's hit projected through the true camera
 and the rig's lens distortion; the beam is at rest, so no latency or blur enters it.
-docs/fidelity.md ("The beam beside a fresh burn") has what it measured, and a change it measured that
-did not land.
+docs/fidelity.md ("The beam beside a fresh burn") has what it measured: a change that did not land, and
+the one that did (b4a4739).
 """
 from __future__ import annotations
 
@@ -62,7 +62,7 @@ def run(seeds: int = 10, gaps_mm=(0.14, 0.16, 0.18, 0.20), noise_dn: float = 1.0
                     m = max(m, float(np.hypot(*(c.uv_px - b.uv_px))) if c.valid else np.inf)
                 moved.append(m)
     e, mv = np.array(err), np.array(moved)
-    return {"images": len(e) + lost, "not_valid": lost,
+    return {"images": len(e) + lost, "not_valid": lost, "draws": draws,
             "error_px": {"mean": float(e.mean()), "p50": float(np.median(e)), "p90": float(np.percentile(e, 90)),
                          "max": float(e.max())},
             "moved_px": {"p50": float(np.median(mv)), "max": float(mv.max()), "beyond_0.1": int((mv > 0.1).sum())}}
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> None:
     e, m = r["error_px"], r["moved_px"]
     print(f"{r['images']} images, {r['not_valid']} without a valid beam")
     print(f"from the truth, px: mean {e['mean']:.2f}  p50 {e['p50']:.2f}  p90 {e['p90']:.2f}  max {e['max']:.2f}")
-    print(f"moved by fresh noise, px (worst of 4 draws an image): p50 {m['p50']:.3f}  max {m['max']:.3f}  "
+    print(f"moved by fresh noise, px (worst of {r['draws']} draws an image): p50 {m['p50']:.3f}  max {m['max']:.3f}  "
           f"beyond 0.1: {m['beyond_0.1']}")
 
 
